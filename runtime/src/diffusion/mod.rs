@@ -1,0 +1,1 @@
+//! Diffusion: schedules, the ancestral DDPM loop, respacing, DDIM, guidance and in-painting.

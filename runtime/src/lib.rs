@@ -1,0 +1,10 @@
+//! facecast-runtime: the engine behind the `facecast` command and the plugin.
+//!
+//! One folder per stage of the data flow (see DESIGN.md): `models/` (one model to a file),
+//! `diffusion/` (schedules and samplers).
+
+pub mod diffusion;
+pub mod error;
+pub mod models;
+
+pub use error::{Error, Result};

@@ -1,0 +1,1 @@
+//! Models, one to a file, each with a `Config` and a loader.

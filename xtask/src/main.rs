@@ -1,0 +1,57 @@
+//! Developer tasks: `cargo xtask <command>`.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "xtask", about = "facecast developer tasks")]
+struct Cli {
+    #[command(subcommand)]
+    command: Task,
+}
+
+#[derive(Subcommand)]
+enum Task {
+    /// Synthesise a speech clip with espeak-ng (Debian package `espeak-ng`) as 16-bit mono WAV.
+    Speech {
+        /// Text to speak.
+        #[arg(long)]
+        text: String,
+        /// espeak-ng voice, e.g. `en-us`, `en-gb+f3`.
+        #[arg(long, default_value = "en-us")]
+        voice: String,
+        /// Words per minute.
+        #[arg(long, default_value_t = 160)]
+        rate: u32,
+        #[arg(long, short)]
+        out: PathBuf,
+    },
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Task::Speech {
+            text,
+            voice,
+            rate,
+            out,
+        } => speech(&text, &voice, rate, &out),
+    }
+}
+
+fn speech(text: &str, voice: &str, rate: u32, out: &std::path::Path) -> Result<()> {
+    let status = Command::new("espeak-ng")
+        .args(["-v", voice, "-s", &rate.to_string(), "-w"])
+        .arg(out)
+        .arg(text)
+        .status()
+        .context("running espeak-ng (install it with `apt-get install espeak-ng`)")?;
+    if !status.success() {
+        bail!("espeak-ng failed with {status}");
+    }
+    println!("wrote {}", out.display());
+    Ok(())
+}
