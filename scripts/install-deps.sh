@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Installs the Debian packages facecast needs to build, run its demo and run its tests.
+# Used by scripts/demo.sh, scripts/test.sh's callers and .ci/run. Safe to run twice.
+set -euo pipefail
+
+PACKAGES=(
+  build-essential pkg-config # C toolchain for -sys crates
+  espeak-ng                  # speech for the demo clip, the corpus and the streaming tests
+  liblo-tools                # oscdump: an independent OSC decoder the protocol tests compare against
+)
+
+SUDO=""
+if [ "$(id -u)" -ne 0 ]; then
+  command -v sudo >/dev/null || { echo "error: run as root or install sudo" >&2; exit 1; }
+  SUDO=sudo
+fi
+
+missing=()
+for p in "${PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "installing: ${missing[*]}"
+  $SUDO apt-get update -q
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q --no-install-recommends "${missing[@]}"
+fi
+
+if ! command -v cargo >/dev/null; then
+  echo "error: cargo not found. Install Rust (stable) with rustup: https://rustup.rs" >&2
+  exit 1
+fi
