@@ -1,2 +1,19 @@
 //! facecast-protocol: motion frames and rig layouts, the OSC profiles facecast speaks
 //! (FLAME, ARKit-52, VMC), and the recording formats (JSON, CSV). No ML and no audio here.
+//!
+//! - [`Layout`] / [`Group`]: which channel groups a frame carries (data, serde).
+//! - [`Frame`]: one instant of motion, stored flat.
+//! - [`recording::Recording`]: header + frames, JSON and CSV, bit-exact round trips.
+//! - [`osc`]: the `flame`, `arkit` and `vmc` OSC profiles, encode and decode.
+
+pub mod arkit;
+pub mod error;
+pub mod frame;
+pub mod layout;
+pub mod recording;
+
+pub use arkit::{arkit_index, arkit_pascal_name, ARKIT_COUNT, ARKIT_NAMES};
+pub use error::{Error, Result};
+pub use frame::{frame_time, Frame, FPS};
+pub use layout::{Group, GroupKind, Layout};
+pub use recording::{ModelIdentity, Recording, RecordingHeader};
