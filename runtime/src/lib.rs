@@ -3,7 +3,9 @@
 //! One folder per stage of the data flow (see DESIGN.md): `models/` (one model to a file),
 //! `diffusion/` (schedules and samplers).
 
+pub mod audio;
 pub mod diffusion;
+pub mod engine;
 pub mod error;
 pub mod models;
 

@@ -1,0 +1,7 @@
+//! The streaming engine: chunk scheduling over sliding windows with the context in-painted.
+
+pub mod plan;
+pub mod scheduler;
+
+pub use plan::{Preset, WindowPlan};
+pub use scheduler::{Committed, Scheduler, WindowModel, WindowRequest};
