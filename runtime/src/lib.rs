@@ -7,6 +7,7 @@ pub mod audio;
 pub mod diffusion;
 pub mod engine;
 pub mod error;
+pub mod kernels;
 pub mod models;
 
 pub use error::{Error, Result};

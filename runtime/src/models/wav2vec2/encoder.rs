@@ -1,0 +1,285 @@
+//! Feature projection, positional convolution and the transformer layers, on row-major
+//! `[T, C]` frames.
+
+use super::{Linear, Loader, Norm, Wav2Vec2Config};
+use crate::kernels::act::Activation;
+use crate::kernels::norm::{add_assign, add_bias_rows, layer_norm_rows, softmax_rows};
+use crate::kernels::{sgemm, MatMut, MatRef};
+use crate::{Error, Result};
+
+/// `y[T, out] = x[T, in]·Wᵀ + b`.
+pub(crate) fn linear(l: &Linear, x: &[f32], t: usize) -> Vec<f32> {
+    let mut y = vec![0f32; t * l.out];
+    sgemm(
+        MatRef::new(x, t, l.inp),
+        MatRef::new(&l.w, l.out, l.inp).t(),
+        MatMut::new(&mut y, t, l.out),
+        false,
+    );
+    add_bias_rows(&mut y, &l.b);
+    y
+}
+
+/// `Conv1d(C, C, k, padding=k/2, groups=G)` with weight norm over dim 2, then SamePad
+/// (drop the last frame for even k) and the activation.
+struct PosConv {
+    /// Per group `[Cg, k·Cg]` (taps outer, channels inner).
+    w: Vec<Vec<f32>>,
+    b: Vec<f32>,
+    k: usize,
+    groups: usize,
+}
+
+impl PosConv {
+    fn load(ld: &Loader, cfg: &Wav2Vec2Config) -> Result<Self> {
+        let c = cfg.hidden_size;
+        let g = cfg.num_conv_pos_embedding_groups;
+        let k = cfg.num_conv_pos_embeddings;
+        let cg = c / g;
+        let p = "encoder.pos_conv_embed.conv";
+        let spellings = [
+            (format!("{p}.weight_g"), format!("{p}.weight_v")),
+            (
+                format!("{p}.parametrizations.weight.original0"),
+                format!("{p}.parametrizations.weight.original1"),
+            ),
+        ];
+        let w = if let Some((gn, vn)) = spellings.iter().find(|(gn, _)| ld.has(gn)) {
+            let gv = ld.get(gn, &[1, 1, k])?;
+            let v = ld.get(vn, &[c, cg, k])?;
+            // weight_norm(dim=2): w[o,i,j] = g[j]·v[o,i,j] / ‖v[:,:,j]‖.
+            let mut norm = vec![0f64; k];
+            for (idx, x) in v.iter().enumerate() {
+                norm[idx % k] += (*x as f64) * (*x as f64);
+            }
+            let scale: Vec<f32> = norm
+                .iter()
+                .zip(&gv)
+                .map(|(n, g)| (*g as f64 / n.sqrt()) as f32)
+                .collect();
+            v.iter()
+                .enumerate()
+                .map(|(idx, x)| x * scale[idx % k])
+                .collect::<Vec<f32>>()
+        } else if ld.has(&format!("{p}.weight")) {
+            ld.get(&format!("{p}.weight"), &[c, cg, k])?
+        } else {
+            return Err(Error::MissingTensor {
+                name: format!(
+                    "{} (or {} / {})",
+                    ld.full_name(&format!("{p}.weight_g")),
+                    ld.full_name(&format!("{p}.parametrizations.weight.original0")),
+                    ld.full_name(&format!("{p}.weight"))
+                ),
+            });
+        };
+        let b = ld.get(&format!("{p}.bias"), &[c])?;
+        let mut wg = Vec::with_capacity(g);
+        for gi in 0..g {
+            let mut m = vec![0f32; cg * k * cg];
+            for o in 0..cg {
+                for i in 0..cg {
+                    for j in 0..k {
+                        m[o * k * cg + j * cg + i] = w[(gi * cg + o) * cg * k + i * k + j];
+                    }
+                }
+            }
+            wg.push(m);
+        }
+        Ok(Self {
+            w: wg,
+            b,
+            k,
+            groups: g,
+        })
+    }
+
+    /// Returns the positional embedding `[T, C]` of `h` (`[T, C]`), activation applied.
+    fn forward(&self, h: &[f32], t: usize, c: usize, act: Activation) -> Vec<f32> {
+        let cg = c / self.groups;
+        let pad = self.k / 2;
+        let tp = t + 2 * pad;
+        let mut out = vec![0f32; t * c];
+        let mut hg = vec![0f32; tp * cg];
+        for (gi, w) in self.w.iter().enumerate() {
+            // Group-major padded copy: then the im2col rows are overlapping contiguous spans.
+            for r in 0..t {
+                hg[(pad + r) * cg..(pad + r + 1) * cg]
+                    .copy_from_slice(&h[r * c + gi * cg..r * c + (gi + 1) * cg]);
+            }
+            let a = MatRef::strided(&hg, 0, t, self.k * cg, cg, 1);
+            let b = MatRef::new(w, cg, self.k * cg).t();
+            sgemm(a, b, MatMut::strided(&mut out, gi * cg, t, cg, c), false);
+        }
+        add_bias_rows(&mut out, &self.b);
+        act.apply(&mut out);
+        out
+    }
+}
+
+struct Layer {
+    /// q, k, v fused into `[3C, C]`; q pre-scaled by head_dim^-½ (HF scales q after the
+    /// projection; folding it into the weights is exact for power-of-two head dims).
+    qkv: Linear,
+    out: Linear,
+    ln1: Norm,
+    ff1: Linear,
+    ff2: Linear,
+    ln2: Norm,
+}
+
+pub(crate) struct Encoder {
+    fp_ln: Norm,
+    proj: Linear,
+    pos: PosConv,
+    ln: Norm,
+    layers: Vec<Layer>,
+    stable: bool,
+    heads: usize,
+    hidden: usize,
+    act: Activation,
+    eps: f32,
+}
+
+/// Per-utterance encoder outputs, row-major `[frames, ·]`.
+pub(crate) struct EncoderOut {
+    pub frames: usize,
+    pub extract_features: Vec<f32>,
+    pub projected: Vec<f32>,
+    pub hidden_states: Vec<Vec<f32>>,
+    pub last_hidden_state: Vec<f32>,
+}
+
+impl Encoder {
+    pub fn load(ld: &Loader, cfg: &Wav2Vec2Config) -> Result<Self> {
+        let c = cfg.hidden_size;
+        let cd = *cfg.conv_dim.last().unwrap_or(&0);
+        let act = Activation::from_hf(&cfg.hidden_act)
+            .ok_or_else(|| Error::Config(format!("hidden_act `{}`", cfg.hidden_act)))?;
+        let hd = cfg.head_dim();
+        let scale = (hd as f64).powf(-0.5) as f32;
+        let mut layers = Vec::with_capacity(cfg.num_hidden_layers);
+        for i in 0..cfg.num_hidden_layers {
+            let p = format!("encoder.layers.{i}");
+            let q = ld.linear(&format!("{p}.attention.q_proj"), c, c)?;
+            let k = ld.linear(&format!("{p}.attention.k_proj"), c, c)?;
+            let v = ld.linear(&format!("{p}.attention.v_proj"), c, c)?;
+            let mut w = Vec::with_capacity(3 * c * c);
+            w.extend(q.w.iter().map(|x| x * scale));
+            w.extend_from_slice(&k.w);
+            w.extend_from_slice(&v.w);
+            let mut b = Vec::with_capacity(3 * c);
+            b.extend(q.b.iter().map(|x| x * scale));
+            b.extend_from_slice(&k.b);
+            b.extend_from_slice(&v.b);
+            layers.push(Layer {
+                qkv: Linear {
+                    w,
+                    b,
+                    inp: c,
+                    out: 3 * c,
+                },
+                out: ld.linear(&format!("{p}.attention.out_proj"), c, c)?,
+                ln1: ld.norm(&format!("{p}.layer_norm"), c)?,
+                ff1: ld.linear(
+                    &format!("{p}.feed_forward.intermediate_dense"),
+                    c,
+                    cfg.intermediate_size,
+                )?,
+                ff2: ld.linear(
+                    &format!("{p}.feed_forward.output_dense"),
+                    cfg.intermediate_size,
+                    c,
+                )?,
+                ln2: ld.norm(&format!("{p}.final_layer_norm"), c)?,
+            });
+        }
+        Ok(Self {
+            fp_ln: ld.norm("feature_projection.layer_norm", cd)?,
+            proj: ld.linear("feature_projection.projection", cd, c)?,
+            pos: PosConv::load(ld, cfg)?,
+            ln: ld.norm("encoder.layer_norm", c)?,
+            layers,
+            stable: cfg.do_stable_layer_norm,
+            heads: cfg.num_attention_heads,
+            hidden: c,
+            act,
+            eps: cfg.layer_norm_eps as f32,
+        })
+    }
+
+    /// Projection + encoder on `t` CNN frames `[t, conv_dim[-1]]`.
+    pub fn forward(&self, feats: &[f32], t: usize) -> EncoderOut {
+        let c = self.hidden;
+        let mut ef = feats.to_vec();
+        layer_norm_rows(&mut ef, &self.fp_ln.w, &self.fp_ln.b, self.eps);
+        let projected = linear(&self.proj, &ef, t);
+        let mut h = projected.clone();
+        let pos = self.pos.forward(&h, t, c, self.act);
+        add_assign(&mut h, &pos);
+        if !self.stable {
+            layer_norm_rows(&mut h, &self.ln.w, &self.ln.b, self.eps);
+        }
+        let mut hidden_states = Vec::with_capacity(self.layers.len() + 1);
+        hidden_states.push(h.clone());
+        for l in &self.layers {
+            if self.stable {
+                let mut x = h.clone();
+                layer_norm_rows(&mut x, &l.ln1.w, &l.ln1.b, self.eps);
+                let a = self.attention(l, &x, t);
+                add_assign(&mut h, &a);
+                let mut x = h.clone();
+                layer_norm_rows(&mut x, &l.ln2.w, &l.ln2.b, self.eps);
+                let f = self.ffn(l, &x, t);
+                add_assign(&mut h, &f);
+            } else {
+                let a = self.attention(l, &h, t);
+                add_assign(&mut h, &a);
+                layer_norm_rows(&mut h, &l.ln1.w, &l.ln1.b, self.eps);
+                let f = self.ffn(l, &h, t);
+                add_assign(&mut h, &f);
+                layer_norm_rows(&mut h, &l.ln2.w, &l.ln2.b, self.eps);
+            }
+            hidden_states.push(h.clone());
+        }
+        if self.stable {
+            layer_norm_rows(&mut h, &self.ln.w, &self.ln.b, self.eps);
+        }
+        EncoderOut {
+            frames: t,
+            extract_features: ef,
+            projected,
+            hidden_states,
+            last_hidden_state: h,
+        }
+    }
+
+    fn ffn(&self, l: &Layer, x: &[f32], t: usize) -> Vec<f32> {
+        let mut y = linear(&l.ff1, x, t);
+        self.act.apply(&mut y);
+        linear(&l.ff2, &y, t)
+    }
+
+    /// Unmasked multi-head self-attention with output projection.
+    fn attention(&self, l: &Layer, x: &[f32], t: usize) -> Vec<f32> {
+        let c = self.hidden;
+        let hd = c / self.heads;
+        let qkv = linear(&l.qkv, x, t);
+        let mut ctx = vec![0f32; t * c];
+        let mut s = vec![0f32; t * t];
+        for h in 0..self.heads {
+            let q = MatRef::strided(&qkv, h * hd, t, hd, 3 * c, 1);
+            let k = MatRef::strided(&qkv, c + h * hd, t, hd, 3 * c, 1);
+            let v = MatRef::strided(&qkv, 2 * c + h * hd, t, hd, 3 * c, 1);
+            sgemm(q, k.t(), MatMut::new(&mut s, t, t), false);
+            softmax_rows(&mut s, t);
+            sgemm(
+                MatRef::new(&s, t, t),
+                v,
+                MatMut::strided(&mut ctx, h * hd, t, hd, c),
+                false,
+            );
+        }
+        linear(&l.out, &ctx, t)
+    }
+}
