@@ -3,6 +3,7 @@
 //! Everything here runs off the real-time thread except [`sanitize`], which is allocation-free.
 
 mod file;
+pub mod live;
 mod mix;
 mod resample;
 mod sanitize;
