@@ -17,3 +17,4 @@ pub use error::{Error, Result};
 pub use frame::{frame_time, Frame, FPS};
 pub use layout::{Group, GroupKind, Layout};
 pub use recording::{ModelIdentity, Recording, RecordingHeader};
+pub mod osc;

@@ -1,0 +1,50 @@
+//! The OSC profiles facecast speaks, encode and decode (see PROTOCOL.md for the wire format).
+//!
+//! - `flame`: every group of the frame's layout under a namespace (default
+//!   `/facecast/<character>`), one bundle per frame (split if needed).
+//! - `arkit`: the 52 ARKit weights, as one 52-float message or one message per shape.
+//! - `vmc`: the VMC protocol (Performer/Assistant side): blendshape values + Apply, and the
+//!   `Neck`/`Head` bones in Unity's left-handed frame.
+//!
+//! Every datagram of a frame starts with a frame header message carrying the frame index, its
+//! stream time, and which part of how many this datagram is, so a receiver can reassemble a frame
+//! that was split to keep datagrams under [`OscConfig::max_datagram`]. All split bundles of one
+//! frame carry the same time tag. Only `i`, `f` and `s` arguments are sent (float32 only).
+//!
+//! ```
+//! use std::sync::Arc;
+//! use facecast_protocol::{Frame, Layout};
+//! use facecast_protocol::osc::{Decoder, Encoder, NtpTime, OscConfig};
+//!
+//! let frame = Frame::zeros(Arc::new(Layout::arkit()), 0, 0.0).unwrap();
+//! let config = OscConfig::vmc();
+//! let datagrams = Encoder::new(config.clone()).unwrap()
+//!     .encode(&frame, NtpTime::IMMEDIATELY).unwrap();
+//! let mut decoder = Decoder::new(config.decoder()).unwrap();
+//! let mut out = None;
+//! for d in &datagrams {
+//!     out = decoder.push(d).unwrap().or(out);
+//! }
+//! assert_eq!(out.unwrap().frame, frame);
+//! ```
+
+mod arkit;
+mod config;
+mod decoder;
+mod encoder;
+mod flame;
+mod names;
+mod ntp;
+mod packet;
+pub mod vmc;
+
+pub use config::{
+    namespace_for, ArkitMode, ArkitOptions, DecoderConfig, FlameOptions, OscConfig, Packing,
+    Profile, ProfileOptions, VmcOptions, DEFAULT_CHARACTER, DEFAULT_MAX_DATAGRAM,
+    MAX_DATAGRAM_LIMIT, MIN_DATAGRAM, OSCJACK_MAX_DATAGRAM,
+};
+pub use decoder::{DecodedFrame, Decoder, DecoderStats};
+pub use encoder::Encoder;
+pub use names::{NameCase, ShapeNames};
+pub use ntp::NtpTime;
+pub use packet::{decode_packet, MAX_BUNDLE_DEPTH};
