@@ -1,3 +1,8 @@
 //! Models, one to a file, each with a `Config` and a loader.
 
+pub mod face_unet;
+pub mod head_unet;
+pub mod manifest;
+pub mod unet_blocks;
+
 pub mod wav2vec2;

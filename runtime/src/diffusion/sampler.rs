@@ -1,0 +1,474 @@
+//! The sampling loops: the authors' ancestral DDPM loop (x0 prediction, FIXED_SMALL/FIXED_LARGE,
+//! optional clamp), run on the full schedule or a respaced subset, and DDIM with `eta`.
+//!
+//! As in the reference, every per-step coefficient is taken from the f64 tables and cast to f32,
+//! and all tensor arithmetic is f32. Face editing replaces x0 under a mask; head SGDiff writes the
+//! clean known values with flag 1 into x_t before the first step and after every step.
+
+use candle_core::{DType, Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use super::noise::NoiseSource;
+use super::schedule::{space_timesteps, NoiseSchedule, Schedule};
+use crate::{Error, Result};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
+pub enum VarianceType {
+    /// Posterior variance, log clipped at step 0.
+    FixedSmall,
+    /// `[posterior_variance[1], betas[1..]]`.
+    FixedLarge,
+}
+
+/// The diffusion parameters of a trained model (from `args.yml` or the manifest).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DiffusionConfig {
+    pub noise_schedule: NoiseSchedule,
+    pub diffusion_steps: usize,
+    pub model_var_type: VarianceType,
+    /// Clamp x0 to [−1, 1] (the `_noclamp` head variant never clamps).
+    pub clip_denoised: bool,
+}
+
+/// How many / which steps to run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Sampling {
+    /// All T steps, exactly as the authors.
+    Full,
+    /// Ancestral sampling on a subset of the original steps (`"50"`, `"ddim25"`, `"10,20"`, …)
+    /// or an explicit list.
+    Respaced { steps: StepSubset },
+    /// DDIM on a subset of the original steps.
+    Ddim { steps: StepSubset, eta: f64 },
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum StepSubset {
+    Spec(String),
+    List(Vec<usize>),
+}
+
+impl StepSubset {
+    fn resolve(&self, t: usize) -> Result<Vec<usize>> {
+        match self {
+            Self::Spec(s) => space_timesteps(t, s),
+            Self::List(v) => Ok(v.clone()),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Method {
+    Ancestral,
+    Ddim { eta: f64 },
+}
+
+/// Per-step scalars, already cast to f32 like the reference's `_extract_into_tensor`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepCoefs {
+    /// The index the network sees (an original step index).
+    pub model_t: usize,
+    pub coef1: f32,
+    pub coef2: f32,
+    pub log_variance: f32,
+}
+
+/// Face in-painting: x0 is replaced by `motion` where `mask` is 1 (after CFG, before the clamp).
+pub struct FaceInpaint {
+    mask: Tensor,
+    motion: Tensor,
+}
+
+impl FaceInpaint {
+    /// `mask`: `(B, T, C)` with 0/1 values (any dtype), `motion`: `(B, T, C)` displacements.
+    pub fn new(mask: &Tensor, motion: &Tensor) -> Result<Self> {
+        if mask.dims() != motion.dims() {
+            return Err(Error::InvalidInput(format!(
+                "in-painting mask {:?} and motion {:?} must have the same shape",
+                mask.dims(),
+                motion.dims()
+            )));
+        }
+        Ok(Self {
+            mask: mask.ne(0f64)?.to_dtype(DType::U8)?,
+            motion: motion.to_dtype(DType::F32)?,
+        })
+    }
+
+    /// Known frames (all channels) from a per-frame flag list; `motion`: `(1, T, C)`.
+    pub fn frames(known: &[bool], motion: &Tensor) -> Result<Self> {
+        let (b, t, c) = motion.dims3()?;
+        if known.len() != t {
+            return Err(Error::InvalidInput(format!(
+                "{} frame flags given for {t} frames",
+                known.len()
+            )));
+        }
+        let m: Vec<u8> = known.iter().map(|&k| u8::from(k)).collect();
+        let m = Tensor::from_vec(m, (1, t, 1), motion.device())?.broadcast_as((b, t, c))?;
+        Self::new(&m.contiguous()?, motion)
+    }
+
+    fn apply(&self, x0: &Tensor) -> Result<Tensor> {
+        check_same("in-painting motion", &self.motion, x0)?;
+        Ok(self.mask.where_cond(&self.motion, x0)?)
+    }
+}
+
+/// Head SGDiff guidance: known values (standardised pose) at known positions.
+pub struct HeadGuide {
+    mask: Tensor,
+    clean: Tensor,
+    /// Mask for x_t with the flag channel (copy of the mask's first channel).
+    mask_in: Tensor,
+    /// `[clean, 1]`.
+    clean_in: Tensor,
+}
+
+impl HeadGuide {
+    /// `mask`: `(B, T, P)` 0/1 (1 = known), `clean`: `(B, T, P)`.
+    pub fn new(mask: &Tensor, clean: &Tensor) -> Result<Self> {
+        if mask.dims() != clean.dims() || mask.rank() != 3 {
+            return Err(Error::InvalidInput(format!(
+                "keyframe mask {:?} and values {:?} must both be (batch, frames, pose)",
+                mask.dims(),
+                clean.dims()
+            )));
+        }
+        let mask = mask.ne(0f64)?.to_dtype(DType::U8)?;
+        let clean = clean.to_dtype(DType::F32)?;
+        let p = mask.dim(2)?;
+        let mask_in = Tensor::cat(&[&mask, &mask.narrow(2, 0, 1)?], 2)?;
+        let clean_in = Tensor::cat(&[&clean, &clean.narrow(2, p - 1, 1)?.ones_like()?], 2)?;
+        Ok(Self {
+            mask,
+            clean,
+            mask_in,
+            clean_in,
+        })
+    }
+
+    /// Known frames (all pose channels) from per-frame flags; `clean`: `(1, T, P)`.
+    pub fn frames(known: &[bool], clean: &Tensor) -> Result<Self> {
+        let (b, t, p) = clean.dims3()?;
+        if known.len() != t {
+            return Err(Error::InvalidInput(format!(
+                "{} frame flags given for {t} frames",
+                known.len()
+            )));
+        }
+        let m: Vec<u8> = known.iter().map(|&k| u8::from(k)).collect();
+        let m = Tensor::from_vec(m, (1, t, 1), clean.device())?.broadcast_as((b, t, p))?;
+        Self::new(&m.contiguous()?, clean)
+    }
+
+    /// `x`: pose `(B, T, P)` → model input `(B, T, P+1)`: flag 0, then known frames overwritten
+    /// with their clean values and flag 1.
+    pub fn with_flag(&self, x: &Tensor) -> Result<Tensor> {
+        check_same("keyframe values", &self.clean, x)?;
+        let x = append_flag(x)?;
+        Ok(self.mask_in.where_cond(&self.clean_in, &x)?)
+    }
+
+    fn overwrite_x0(&self, x0: &Tensor) -> Result<Tensor> {
+        check_same("keyframe values", &self.clean, x0)?;
+        Ok(self.mask.where_cond(&self.clean, x0)?)
+    }
+}
+
+fn append_flag(x: &Tensor) -> Result<Tensor> {
+    let (b, t, _) = x.dims3()?;
+    let z = Tensor::zeros((b, t, 1), DType::F32, x.device())?;
+    Ok(Tensor::cat(&[x, &z], 2)?)
+}
+
+fn check_same(what: &str, a: &Tensor, b: &Tensor) -> Result<()> {
+    if a.dims() != b.dims() {
+        return Err(Error::InvalidInput(format!(
+            "{what} have shape {:?}, the motion has {:?}",
+            a.dims(),
+            b.dims()
+        )));
+    }
+    Ok(())
+}
+
+/// Everything one face step computes (names as in the trace fixtures).
+#[derive(Debug)]
+pub struct FaceStep {
+    pub pred_xstart: Tensor,
+    pub mean: Tensor,
+    pub log_variance: f32,
+    pub sample: Tensor,
+}
+
+/// Everything one head step computes.
+#[derive(Debug)]
+pub struct HeadStep {
+    pub pred_xstart: Tensor,
+    pub mean: Tensor,
+    pub log_variance: f32,
+    pub sample_no_ip: Tensor,
+    /// Next model input: sample with flag 0, known frames overwritten with flag 1.
+    pub x_t_next: Tensor,
+}
+
+/// A ready-to-run sampler over a (possibly respaced) schedule.
+pub struct Sampler {
+    schedule: Schedule,
+    timestep_map: Vec<usize>,
+    variance: VarianceType,
+    clip_denoised: bool,
+    method: Method,
+}
+
+impl Sampler {
+    pub fn new(cfg: &DiffusionConfig, sampling: &Sampling) -> Result<Self> {
+        let full = Schedule::new(cfg.noise_schedule, cfg.diffusion_steps)?;
+        let (schedule, timestep_map, method) = match sampling {
+            Sampling::Full => (full, (0..cfg.diffusion_steps).collect(), Method::Ancestral),
+            Sampling::Respaced { steps } => {
+                let (s, map) = full.respace(&steps.resolve(cfg.diffusion_steps)?)?;
+                (s, map, Method::Ancestral)
+            }
+            Sampling::Ddim { steps, eta } => {
+                if !(0.0..=1.0).contains(eta) {
+                    return Err(Error::Config(format!(
+                        "DDIM eta must be in [0, 1], got {eta}"
+                    )));
+                }
+                let (s, map) = full.respace(&steps.resolve(cfg.diffusion_steps)?)?;
+                (s, map, Method::Ddim { eta: *eta })
+            }
+        };
+        Ok(Self {
+            schedule,
+            timestep_map,
+            variance: cfg.model_var_type,
+            clip_denoised: cfg.clip_denoised,
+            method,
+        })
+    }
+
+    pub fn schedule(&self) -> &Schedule {
+        &self.schedule
+    }
+
+    /// Number of network evaluations per sample.
+    pub fn num_steps(&self) -> usize {
+        self.schedule.len()
+    }
+
+    /// Original step indices, in loop order (last first).
+    pub fn model_timesteps(&self) -> Vec<usize> {
+        self.timestep_map.iter().rev().copied().collect()
+    }
+
+    /// Coefficients of loop index `i` (0-based index into the sampler's own schedule).
+    pub fn coefs(&self, i: usize) -> Result<StepCoefs> {
+        if i >= self.num_steps() {
+            return Err(Error::InvalidInput(format!(
+                "step {i} is outside the {}-step sampler",
+                self.num_steps()
+            )));
+        }
+        let s = &self.schedule;
+        let lv = match self.variance {
+            VarianceType::FixedSmall => s.posterior_log_variance_clipped[i],
+            VarianceType::FixedLarge => s.fixed_large_log_variance[i],
+        };
+        Ok(StepCoefs {
+            model_t: self.timestep_map[i],
+            coef1: s.posterior_mean_coef1[i] as f32,
+            coef2: s.posterior_mean_coef2[i] as f32,
+            log_variance: lv as f32,
+        })
+    }
+
+    fn clamp(&self, x0: Tensor) -> Result<Tensor> {
+        if self.clip_denoised {
+            Ok(x0.clamp(-1f32, 1f32)?)
+        } else {
+            Ok(x0)
+        }
+    }
+
+    /// Posterior mean and next sample from the final x0 of step `i`.
+    fn posterior(
+        &self,
+        i: usize,
+        x_t: &Tensor,
+        x0: &Tensor,
+        noise: &Tensor,
+    ) -> Result<(Tensor, Tensor, f32)> {
+        check_same("noise", noise, x_t)?;
+        match self.method {
+            Method::Ancestral => {
+                let c = self.coefs(i)?;
+                let mean = (x0.affine(c.coef1 as f64, 0.0)? + x_t.affine(c.coef2 as f64, 0.0)?)?;
+                let std = if i == 0 {
+                    0f32
+                } else {
+                    (0.5f32 * c.log_variance).exp()
+                };
+                let sample = (&mean + noise.affine(std as f64, 0.0)?)?;
+                Ok((mean, sample, c.log_variance))
+            }
+            Method::Ddim { eta } => {
+                let s = &self.schedule;
+                let (ac, ac_prev) = (s.alphas_cumprod[i], s.alphas_cumprod_prev[i]);
+                let sigma =
+                    eta * ((1.0 - ac_prev) / (1.0 - ac)).sqrt() * (1.0 - ac / ac_prev).sqrt();
+                // eps implied by the x0 prediction.
+                let recip = (1.0 / ac).sqrt() as f32;
+                let recipm1 = (1.0 / ac - 1.0).sqrt() as f32;
+                let eps =
+                    (x_t.affine(recip as f64, 0.0)? - x0)?.affine(1.0 / recipm1 as f64, 0.0)?;
+                let c_x0 = ac_prev.sqrt() as f32;
+                let c_eps = (1.0 - ac_prev - sigma * sigma).max(0.0).sqrt() as f32;
+                let mean = (x0.affine(c_x0 as f64, 0.0)? + eps.affine(c_eps as f64, 0.0)?)?;
+                let std = if i == 0 { 0f32 } else { sigma as f32 };
+                let sample = (&mean + noise.affine(std as f64, 0.0)?)?;
+                let lv = if sigma > 0.0 {
+                    (2.0 * sigma.ln()) as f32
+                } else {
+                    f32::NEG_INFINITY
+                };
+                Ok((mean, sample, lv))
+            }
+        }
+    }
+
+    /// One face step from `x_t` and the network's (guided) x0.
+    pub fn face_step(
+        &self,
+        i: usize,
+        x_t: &Tensor,
+        model_x0: &Tensor,
+        inpaint: Option<&FaceInpaint>,
+        noise: &Tensor,
+    ) -> Result<FaceStep> {
+        check_same("model output", model_x0, x_t)?;
+        let x0 = match inpaint {
+            Some(ip) => ip.apply(model_x0)?,
+            None => model_x0.clone(),
+        };
+        let pred_xstart = self.clamp(x0)?;
+        let (mean, sample, log_variance) = self.posterior(i, x_t, &pred_xstart, noise)?;
+        Ok(FaceStep {
+            pred_xstart,
+            mean,
+            log_variance,
+            sample,
+        })
+    }
+
+    /// The whole face loop. `denoise(x_t, model_t)` returns the (CFG) x0 prediction.
+    /// Returns the final sample (displacements; add the template for vertices).
+    pub fn sample_face<F>(
+        &self,
+        mut denoise: F,
+        shape: &[usize],
+        inpaint: Option<&FaceInpaint>,
+        noise: &mut dyn NoiseSource,
+        dev: &Device,
+        mut progress: Option<&mut dyn FnMut(usize, usize)>,
+    ) -> Result<Tensor>
+    where
+        F: FnMut(&Tensor, usize) -> Result<Tensor>,
+    {
+        let mut x = noise.sample(shape, dev)?;
+        let n = self.num_steps();
+        for (k, i) in (0..n).rev().enumerate() {
+            let model_t = self.timestep_map[i];
+            let x0 = denoise(&x, model_t)?;
+            let z = noise.sample(shape, dev)?;
+            x = self.face_step(i, &x, &x0, inpaint, &z)?.sample;
+            if let Some(p) = progress.as_deref_mut() {
+                p(k + 1, n);
+            }
+        }
+        Ok(x)
+    }
+
+    /// One head SGDiff step. `x_in`: model input with the flag `(B, T, P+1)`, `model_out`: `(B, T, P)`.
+    pub fn head_step(
+        &self,
+        i: usize,
+        x_in: &Tensor,
+        model_out: &Tensor,
+        guide: Option<&HeadGuide>,
+        noise: &Tensor,
+    ) -> Result<HeadStep> {
+        let (b, t, p1) = x_in.dims3()?;
+        if model_out.dims() != [b, t, p1 - 1] {
+            return Err(Error::InvalidInput(format!(
+                "head model output {:?} does not match the input {:?} (pose + flag)",
+                model_out.dims(),
+                x_in.dims()
+            )));
+        }
+        let x_t = x_in.narrow(2, 0, p1 - 1)?;
+        let x0 = match guide {
+            Some(g) => g.overwrite_x0(model_out)?,
+            None => model_out.clone(),
+        };
+        let pred_xstart = self.clamp(x0)?;
+        let (mean, sample_no_ip, log_variance) = self.posterior(i, &x_t, &pred_xstart, noise)?;
+        let x_t_next = match guide {
+            Some(g) => g.with_flag(&sample_no_ip)?,
+            None => append_flag(&sample_no_ip)?,
+        };
+        Ok(HeadStep {
+            pred_xstart,
+            mean,
+            log_variance,
+            sample_no_ip,
+            x_t_next,
+        })
+    }
+
+    /// The model input for the first step: x_T with flag 0, known frames written with flag 1.
+    pub fn head_initial(&self, x_t: &Tensor, guide: Option<&HeadGuide>) -> Result<Tensor> {
+        match guide {
+            Some(g) => g.with_flag(x_t),
+            None => append_flag(x_t),
+        }
+    }
+
+    /// The whole head loop. `denoise(x_in, model_t)` returns the raw x0 `(B, T, P)`.
+    /// `shape` is the pose shape `(B, T, P)`; returns the final pose sample.
+    pub fn sample_head<F>(
+        &self,
+        mut denoise: F,
+        shape: &[usize],
+        guide: Option<&HeadGuide>,
+        noise: &mut dyn NoiseSource,
+        dev: &Device,
+        mut progress: Option<&mut dyn FnMut(usize, usize)>,
+    ) -> Result<Tensor>
+    where
+        F: FnMut(&Tensor, usize) -> Result<Tensor>,
+    {
+        if shape.len() != 3 {
+            return Err(Error::InvalidInput(format!(
+                "head motion shape must be (batch, frames, pose), got {shape:?}"
+            )));
+        }
+        let x_t = noise.sample(shape, dev)?;
+        let mut x_in = self.head_initial(&x_t, guide)?;
+        let n = self.num_steps();
+        for (k, i) in (0..n).rev().enumerate() {
+            let out = denoise(&x_in, self.timestep_map[i])?;
+            let z = noise.sample(shape, dev)?;
+            x_in = self.head_step(i, &x_in, &out, guide, &z)?.x_t_next;
+            if let Some(p) = progress.as_deref_mut() {
+                p(k + 1, n);
+            }
+        }
+        Ok(x_in.narrow(2, 0, shape[2])?)
+    }
+}

@@ -1,0 +1,437 @@
+//! 3DiFACE face motion denoiser (`unet_w_cond_mask`): predicts the clean per-vertex displacement
+//! x0 from a noisy one, the diffusion step and audio features.
+//!
+//! Layer order, the row-major audio reshape and the key names follow
+//! shared/research/3diface-official.md §3; parity is proven by tests/face_parity.rs.
+
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use super::unet_blocks::{
+    check_btc, check_frames, count_indexed, level_widths, Activation, FrameLinear, Infusion,
+    NormKind, PaddingMode, ResampleBlock, TimeEmbedding, WeightMap,
+};
+use crate::{Error, Result};
+
+/// Constructor arguments of the official face model (their names, as in `args.yml`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FaceUnetConfig {
+    /// Input displacement channels (15069 = 5023·3 for the official model).
+    pub in_channel: usize,
+    /// Output channels (equal to `in_channel` in the official model).
+    pub out_channel: usize,
+    /// Base width `ch` (also the audio feature width).
+    pub ch: usize,
+    /// Channel multipliers; must be `[1, 2, 4, …]` because of the row-major audio reshape.
+    pub ch_multi: Vec<usize>,
+    /// `None` = no activation layer.
+    pub activation: Option<Activation>,
+    pub norm: Option<NormKind>,
+    pub padding_type: PaddingMode,
+    /// Length of the style one-hot.
+    pub num_identity_classes: usize,
+    /// Input width of `audio_feature_map` (768 for wav2vec2-base).
+    pub audio_dim: usize,
+}
+
+impl FaceUnetConfig {
+    pub fn levels(&self) -> usize {
+        self.ch_multi.len() - 1
+    }
+
+    /// Rejects configurations the official code cannot run.
+    pub fn validate(&self) -> Result<()> {
+        level_widths(self.ch, &self.ch_multi)?;
+        for (i, m) in self.ch_multi.iter().enumerate() {
+            // The reshaped audio at level i has ch·2^i channels and the infusion conv expects
+            // ch_multi[i]·ch of them; the official code only runs when they agree.
+            if *m != 1usize << i {
+                return Err(Error::Config(format!(
+                    "face ch_multi must be [1, 2, 4, …] (the audio is reshaped to ch·2^level channels), got {:?}",
+                    self.ch_multi
+                )));
+            }
+        }
+        if self.in_channel == 0 || self.out_channel == 0 || self.audio_dim == 0 {
+            return Err(Error::Config(
+                "face in_channel, out_channel and audio_dim must be positive".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// What the tensor shapes reveal: width, levels and their widths, identity classes,
+    /// input/output sizes, audio width. Activation and norm kinds cannot be read from shapes.
+    pub fn infer_from_weights(w: &WeightMap) -> Result<InferredFace> {
+        let shape = |n: &str| {
+            w.shape(n).ok_or_else(|| Error::MissingTensor {
+                name: n.to_string(),
+            })
+        };
+        let in_embed = shape("encoder.in_embed.0.weight")?;
+        let out_embed = shape("decoder.out_embed.weight")?;
+        let style = shape("decoder.style_map.weight")?;
+        let map = shape("audio_feature_map.weight")?;
+        if in_embed.len() != 3 || out_embed.len() != 2 || style.len() != 2 || map.len() != 2 {
+            return Err(Error::Config(
+                "face checkpoint tensors have unexpected ranks (is this a face model?)".into(),
+            ));
+        }
+        let ch = in_embed[0];
+        let levels = count_indexed(w, "encoder.mle_layers", "mle_layer.0.weight");
+        let mut ch_multi = vec![1];
+        for i in 0..levels {
+            let s = shape(&format!("encoder.mle_layers.{i}.mle_layer.0.weight"))?;
+            ch_multi.push(s[0] / ch.max(1));
+        }
+        let act_present = if levels > 0 {
+            Some(w.contains("encoder.mle_layers.0.mle_layer.2.weight"))
+        } else {
+            None
+        };
+        let norm_params = w
+            .names()
+            .any(|n| n.starts_with("encoder.in_infuse.") && !n.starts_with("encoder.in_infuse.0."));
+        Ok(InferredFace {
+            ch,
+            ch_multi,
+            in_channel: in_embed[1],
+            out_channel: out_embed[0],
+            num_identity_classes: style[1],
+            audio_dim: map[1],
+            activation_present: act_present,
+            norm_params_present: norm_params,
+        })
+    }
+
+    /// Compares a configuration with what the weights reveal; a mismatch is a clear error.
+    pub fn cross_check(&self, w: &WeightMap) -> Result<()> {
+        let inf = Self::infer_from_weights(w)?;
+        let mut errs = Vec::new();
+        let mut cmp = |what: &str, cfg: String, found: String| {
+            if cfg != found {
+                errs.push(format!("{what}: config says {cfg}, weights say {found}"));
+            }
+        };
+        cmp("ch (width)", self.ch.to_string(), inf.ch.to_string());
+        cmp(
+            "ch_multi (levels)",
+            format!("{:?}", self.ch_multi),
+            format!("{:?}", inf.ch_multi),
+        );
+        cmp(
+            "in_channel",
+            self.in_channel.to_string(),
+            inf.in_channel.to_string(),
+        );
+        cmp(
+            "out_channel",
+            self.out_channel.to_string(),
+            inf.out_channel.to_string(),
+        );
+        cmp(
+            "num_identity_classes",
+            self.num_identity_classes.to_string(),
+            inf.num_identity_classes.to_string(),
+        );
+        cmp(
+            "audio feature width",
+            self.audio_dim.to_string(),
+            inf.audio_dim.to_string(),
+        );
+        if let Some(a) = inf.activation_present {
+            cmp(
+                "activation present",
+                self.activation.is_some().to_string(),
+                a.to_string(),
+            );
+        }
+        cmp(
+            "norm with parameters",
+            self.norm.is_some_and(|n| n.has_tensors()).to_string(),
+            inf.norm_params_present.to_string(),
+        );
+        if errs.is_empty() {
+            Ok(())
+        } else {
+            Err(Error::Config(format!(
+                "face model configuration does not match the checkpoint: {}",
+                errs.join("; ")
+            )))
+        }
+    }
+}
+
+/// Face configuration values read from tensor shapes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InferredFace {
+    pub ch: usize,
+    pub ch_multi: Vec<usize>,
+    pub in_channel: usize,
+    pub out_channel: usize,
+    pub num_identity_classes: usize,
+    pub audio_dim: usize,
+    /// `None` when there is no level to tell from.
+    pub activation_present: Option<bool>,
+    pub norm_params_present: bool,
+}
+
+/// Intermediate tensors (for parity tests): names as in the fixtures.
+#[derive(Debug, Default)]
+pub struct FaceTrace {
+    /// `(B, ch, T)` after the 1×1 input conv and SiLU.
+    pub enc_in_embed: Option<Tensor>,
+    /// `(B, ch, T)` after the first infusion.
+    pub enc_in_infuse: Option<Tensor>,
+    /// Bottleneck `(B, C_L, T/2^L)`.
+    pub enc_out: Option<Tensor>,
+    /// `(B, T, ch)` after the style add (input of `out_embed`).
+    pub dec_pre_out: Option<Tensor>,
+}
+
+/// The loaded face denoiser (without the audio encoder, which runs once per clip).
+pub struct FaceUnet {
+    cfg: FaceUnetConfig,
+    in_embed: FrameLinear,
+    time: TimeEmbedding,
+    in_infuse: Infusion,
+    enc_down: Vec<ResampleBlock>,
+    enc_infuse: Vec<Infusion>,
+    dec_up: Vec<ResampleBlock>,
+    dec_infuse: Vec<Infusion>,
+    style_map: FrameLinear,
+    out_embed: FrameLinear,
+    audio_feature_map: FrameLinear,
+}
+
+impl FaceUnet {
+    /// Loads every denoiser tensor with its expected shape; tensors under `encoder.`/`decoder.`/
+    /// `audio_feature_map.` that the configuration does not explain are an error (strict load).
+    pub fn load(cfg: &FaceUnetConfig, w: &WeightMap, dev: &Device) -> Result<Self> {
+        cfg.validate()?;
+        let ch = cfg.ch;
+        let widths = level_widths(ch, &cfg.ch_multi)?;
+        let act = cfg.activation;
+        let pad = cfg.padding_type;
+        let in_embed = FrameLinear::load_conv1x1("encoder.in_embed.0", cfg.in_channel, ch, w, dev)?;
+        let time = TimeEmbedding::load(ch, w, dev)?;
+        let in_infuse =
+            Infusion::load("encoder.in_infuse", 2 * ch, ch, act, cfg.norm, pad, w, dev)?;
+        let mut enc_down = Vec::new();
+        let mut enc_infuse = Vec::new();
+        for i in 0..cfg.levels() {
+            let (bi, bo) = (widths[i], widths[i + 1]);
+            enc_down.push(ResampleBlock::load(
+                &format!("encoder.mle_layers.{i}"),
+                bi,
+                bo,
+                false,
+                act,
+                pad,
+                w,
+                dev,
+            )?);
+            enc_infuse.push(Infusion::load(
+                &format!("encoder.infusion_layers.{i}"),
+                2 * bo,
+                bo,
+                act,
+                cfg.norm,
+                pad,
+                w,
+                dev,
+            )?);
+        }
+        let rev: Vec<usize> = widths.iter().rev().copied().collect();
+        let mut dec_up = Vec::new();
+        let mut dec_infuse = Vec::new();
+        for i in 0..cfg.levels() {
+            let (bi, bo) = (rev[i], rev[i + 1]);
+            dec_up.push(ResampleBlock::load(
+                &format!("decoder.mle_layers.{i}"),
+                bi,
+                bo,
+                true,
+                act,
+                pad,
+                w,
+                dev,
+            )?);
+            dec_infuse.push(Infusion::load(
+                &format!("decoder.infusion_layers.{i}"),
+                2 * bo,
+                bo,
+                act,
+                cfg.norm,
+                pad,
+                w,
+                dev,
+            )?);
+        }
+        let style_map = FrameLinear::load(
+            "decoder.style_map",
+            cfg.num_identity_classes,
+            ch,
+            false,
+            w,
+            dev,
+        )?;
+        let out_embed = FrameLinear::load("decoder.out_embed", ch, cfg.out_channel, true, w, dev)?;
+        let audio_feature_map =
+            FrameLinear::load("audio_feature_map", cfg.audio_dim, ch, true, w, dev)?;
+        w.ensure_all_used(&["encoder.", "decoder.", "audio_feature_map."])?;
+        Ok(Self {
+            cfg: cfg.clone(),
+            in_embed,
+            time,
+            in_infuse,
+            enc_down,
+            enc_infuse,
+            dec_up,
+            dec_infuse,
+            style_map,
+            out_embed,
+            audio_feature_map,
+        })
+    }
+
+    pub fn config(&self) -> &FaceUnetConfig {
+        &self.cfg
+    }
+
+    /// Number of diffusion steps the positional table can index.
+    pub fn max_timesteps(&self) -> usize {
+        self.time.max_timesteps()
+    }
+
+    /// `audio_feature_map`: wav2vec2 hidden states `(B, T, audio_dim)` → denoiser features `(B, T, ch)`.
+    pub fn map_audio(&self, hidden: &Tensor) -> Result<Tensor> {
+        check_btc(
+            "wav2vec2 hidden states",
+            hidden,
+            None,
+            None,
+            self.cfg.audio_dim,
+        )?;
+        self.audio_feature_map.forward(hidden)
+    }
+
+    /// x0 prediction. `x_t`: `(B, T, in_channel)`, `t`: one step index per batch item,
+    /// `audio_feat`: `(B, T, ch)` (zeros for the unconditional branch), `one_hot`: `(B, classes)`.
+    pub fn forward(
+        &self,
+        x_t: &Tensor,
+        t: &[usize],
+        audio_feat: &Tensor,
+        one_hot: &Tensor,
+    ) -> Result<Tensor> {
+        self.forward_impl(x_t, t, audio_feat, one_hot, None)
+    }
+
+    /// As [`forward`](Self::forward), also returning the intermediate tensors.
+    pub fn forward_traced(
+        &self,
+        x_t: &Tensor,
+        t: &[usize],
+        audio_feat: &Tensor,
+        one_hot: &Tensor,
+    ) -> Result<(Tensor, FaceTrace)> {
+        let mut trace = FaceTrace::default();
+        let out = self.forward_impl(x_t, t, audio_feat, one_hot, Some(&mut trace))?;
+        Ok((out, trace))
+    }
+
+    /// Classifier-free guidance as the authors' wrapper: cond and uncond (audio features zeroed)
+    /// evaluated as one batch of 2, result `uncond + scale·(cond − uncond)`.
+    /// Inputs have batch 1. Returns `(cond, uncond, guided)`.
+    pub fn forward_cfg(
+        &self,
+        x_t: &Tensor,
+        t: usize,
+        audio_feat: &Tensor,
+        one_hot: &Tensor,
+        scale: f64,
+    ) -> Result<(Tensor, Tensor, Tensor)> {
+        let (b, frames) = check_btc("x_t", x_t, Some(1), None, self.cfg.in_channel)?;
+        check_btc(
+            "audio features",
+            audio_feat,
+            Some(b),
+            Some(frames),
+            self.cfg.ch,
+        )?;
+        let x2 = Tensor::cat(&[x_t, x_t], 0)?;
+        let a2 = Tensor::cat(&[audio_feat, &audio_feat.zeros_like()?], 0)?;
+        let o2 = Tensor::cat(&[one_hot, one_hot], 0)?;
+        let out = self.forward(&x2, &[t, t], &a2, &o2)?;
+        let cond = out.narrow(0, 0, 1)?;
+        let uncond = out.narrow(0, 1, 1)?;
+        let guided = (&uncond + ((&cond - &uncond)? * scale)?)?;
+        Ok((cond, uncond, guided))
+    }
+
+    fn forward_impl(
+        &self,
+        x_t: &Tensor,
+        t: &[usize],
+        audio_feat: &Tensor,
+        one_hot: &Tensor,
+        mut trace: Option<&mut FaceTrace>,
+    ) -> Result<Tensor> {
+        let cfg = &self.cfg;
+        let (b, frames) = check_btc("x_t", x_t, None, None, cfg.in_channel)?;
+        check_btc("audio features", audio_feat, Some(b), Some(frames), cfg.ch)?;
+        check_frames(frames, cfg.levels())?;
+        if t.len() != b {
+            return Err(Error::InvalidInput(format!(
+                "{} timesteps given for a batch of {b}",
+                t.len()
+            )));
+        }
+        if one_hot.dims() != [b, cfg.num_identity_classes] {
+            return Err(Error::InvalidInput(format!(
+                "identity one-hot has shape {:?}, expected ({b}, {})",
+                one_hot.dims(),
+                cfg.num_identity_classes
+            )));
+        }
+        // Audio stays channels-first and contiguous: the level reshapes are row-major views of it.
+        let audio = audio_feat.transpose(1, 2)?.contiguous()?;
+        let x = self
+            .in_embed
+            .forward(x_t)?
+            .transpose(1, 2)?
+            .contiguous()?
+            .silu()?;
+        if let Some(tr) = trace.as_deref_mut() {
+            tr.enc_in_embed = Some(x.clone());
+        }
+        let x = x.broadcast_add(&self.time.forward(t)?)?;
+        let mut x = self.in_infuse.forward(&x, &audio)?;
+        if let Some(tr) = trace.as_deref_mut() {
+            tr.enc_in_infuse = Some(x.clone());
+        }
+        let mut cur_t = frames;
+        for (down, inf) in self.enc_down.iter().zip(&self.enc_infuse) {
+            x = down.forward(&x)?;
+            cur_t /= 2;
+            let a = audio.reshape((b, (), cur_t))?;
+            x = inf.forward(&x, &a)?;
+        }
+        if let Some(tr) = trace.as_deref_mut() {
+            tr.enc_out = Some(x.clone());
+        }
+        for (up, inf) in self.dec_up.iter().zip(&self.dec_infuse) {
+            x = up.forward(&x)?;
+            cur_t *= 2;
+            let a = audio.reshape((b, (), cur_t))?;
+            x = inf.forward(&x, &a)?;
+        }
+        let style = self.style_map.forward(&one_hot.unsqueeze(1)?)?; // (B, 1, ch)
+        let x = x.transpose(1, 2)?.broadcast_add(&style)?.contiguous()?;
+        if let Some(tr) = trace {
+            tr.dec_pre_out = Some(x.clone());
+        }
+        self.out_embed.forward(&x)
+    }
+}

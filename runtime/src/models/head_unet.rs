@@ -1,0 +1,433 @@
+//! 3DiFACE head motion denoiser (`in_to_motion_unet_w_audio_cond_with_cond_mask`): predicts the
+//! clean standardised head pose (axis-angle, 3 values) from a noisy pose plus guidance flag,
+//! the diffusion step and the face model's audio features.
+//!
+//! Differences from the face model (shared/research/3diface-official.md §4): audio is average-pooled
+//! per level (time-aligned), additive U-Net skips (the last one is the input projection taken
+//! before the time embedding), optional style, optional final activation.
+
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use super::unet_blocks::{
+    apply_act, check_btc, check_frames, count_indexed, level_widths, Activation, FrameLinear,
+    Infusion, NormKind, PaddingMode, ResampleBlock, TimeEmbedding, WeightMap,
+};
+use crate::{Error, Result};
+
+/// Constructor arguments of the official head model (their names).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HeadUnetConfig {
+    /// 3 pose values + 1 guidance flag in the released models.
+    pub in_channel: usize,
+    pub out_channel: usize,
+    /// Width; must equal the face model's audio feature width.
+    pub ch: usize,
+    /// Any positive multipliers starting with 1 (audio channels stay `ch` at every level).
+    pub ch_multi: Vec<usize>,
+    pub activation: Option<Activation>,
+    pub norm: Option<NormKind>,
+    pub padding_type: PaddingMode,
+    pub use_identity: bool,
+    pub num_identity_classes: usize,
+    /// `None`: `out_embed` is a plain Linear; otherwise `Sequential(Linear, act)`.
+    #[serde(default)]
+    pub final_activation: Option<Activation>,
+}
+
+impl HeadUnetConfig {
+    pub fn levels(&self) -> usize {
+        self.ch_multi.len() - 1
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        level_widths(self.ch, &self.ch_multi)?;
+        if self.in_channel == 0 || self.out_channel == 0 {
+            return Err(Error::Config(
+                "head in_channel and out_channel must be positive".into(),
+            ));
+        }
+        if self.use_identity && self.num_identity_classes == 0 {
+            return Err(Error::Config(
+                "use_identity needs num_identity_classes > 0".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    fn out_prefix(final_act: bool) -> &'static str {
+        if final_act {
+            "decoder.out_embed.0"
+        } else {
+            "decoder.out_embed"
+        }
+    }
+
+    /// What tensor shapes reveal about a head checkpoint.
+    pub fn infer_from_weights(w: &WeightMap) -> Result<InferredHead> {
+        let shape = |n: &str| {
+            w.shape(n).ok_or_else(|| Error::MissingTensor {
+                name: n.to_string(),
+            })
+        };
+        let in_embed = shape("encoder.in_embed.0.weight")?;
+        if in_embed.len() != 3 {
+            return Err(Error::Config(
+                "encoder.in_embed.0.weight is not a Conv1d weight (is this a head model?)".into(),
+            ));
+        }
+        let ch = in_embed[0];
+        let levels = count_indexed(w, "encoder.mle_layers", "mle_layer.0.weight");
+        let mut ch_multi = vec![1];
+        for i in 0..levels {
+            let s = shape(&format!("encoder.mle_layers.{i}.mle_layer.0.weight"))?;
+            ch_multi.push(s[0] / ch.max(1));
+        }
+        let final_act = w.contains("decoder.out_embed.0.weight");
+        let out = shape(&format!("{}.weight", Self::out_prefix(final_act)))?;
+        let style = w.shape("decoder.style_map.weight");
+        let act_present = if levels > 0 {
+            Some(w.contains("encoder.mle_layers.0.mle_layer.2.weight"))
+        } else {
+            None
+        };
+        let norm_params = w.names().any(|n| {
+            n.starts_with("encoder.in_infuse.mle_layer.")
+                && !n.starts_with("encoder.in_infuse.mle_layer.0.")
+        });
+        Ok(InferredHead {
+            ch,
+            ch_multi,
+            in_channel: in_embed[1],
+            out_channel: out[0],
+            identity_classes: style.map(|s| s[1]),
+            final_activation_present: final_act,
+            activation_present: act_present,
+            norm_params_present: norm_params,
+        })
+    }
+
+    pub fn cross_check(&self, w: &WeightMap) -> Result<()> {
+        let inf = Self::infer_from_weights(w)?;
+        let mut errs = Vec::new();
+        let mut cmp = |what: &str, cfg: String, found: String| {
+            if cfg != found {
+                errs.push(format!("{what}: config says {cfg}, weights say {found}"));
+            }
+        };
+        cmp("ch (width)", self.ch.to_string(), inf.ch.to_string());
+        cmp(
+            "ch_multi (levels)",
+            format!("{:?}", self.ch_multi),
+            format!("{:?}", inf.ch_multi),
+        );
+        cmp(
+            "in_channel",
+            self.in_channel.to_string(),
+            inf.in_channel.to_string(),
+        );
+        cmp(
+            "out_channel",
+            self.out_channel.to_string(),
+            inf.out_channel.to_string(),
+        );
+        cmp(
+            "use_identity",
+            self.use_identity.to_string(),
+            inf.identity_classes.is_some().to_string(),
+        );
+        if let (true, Some(n)) = (self.use_identity, inf.identity_classes) {
+            cmp(
+                "num_identity_classes",
+                self.num_identity_classes.to_string(),
+                n.to_string(),
+            );
+        }
+        cmp(
+            "final_activation present",
+            self.final_activation.is_some().to_string(),
+            inf.final_activation_present.to_string(),
+        );
+        if let Some(a) = inf.activation_present {
+            cmp(
+                "activation present",
+                self.activation.is_some().to_string(),
+                a.to_string(),
+            );
+        }
+        cmp(
+            "norm with parameters",
+            self.norm.is_some_and(|n| n.has_tensors()).to_string(),
+            inf.norm_params_present.to_string(),
+        );
+        if errs.is_empty() {
+            Ok(())
+        } else {
+            Err(Error::Config(format!(
+                "head model configuration does not match the checkpoint: {}",
+                errs.join("; ")
+            )))
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct InferredHead {
+    pub ch: usize,
+    pub ch_multi: Vec<usize>,
+    pub in_channel: usize,
+    pub out_channel: usize,
+    /// `Some(n)` when a style map exists (use_identity).
+    pub identity_classes: Option<usize>,
+    pub final_activation_present: bool,
+    pub activation_present: Option<bool>,
+    pub norm_params_present: bool,
+}
+
+/// Intermediate tensors for parity tests.
+#[derive(Debug, Default)]
+pub struct HeadTrace {
+    /// Bottleneck `(B, C_L, T/2^L)`.
+    pub enc_out: Option<Tensor>,
+    /// `(B, T, ch)`, the input of `out_embed`.
+    pub dec_pre_out: Option<Tensor>,
+}
+
+pub struct HeadUnet {
+    cfg: HeadUnetConfig,
+    in_embed: FrameLinear,
+    time: TimeEmbedding,
+    in_infuse: Infusion,
+    enc_down: Vec<ResampleBlock>,
+    enc_infuse: Vec<Infusion>,
+    dec_up: Vec<ResampleBlock>,
+    dec_infuse: Vec<Infusion>,
+    style_map: Option<FrameLinear>,
+    out_embed: FrameLinear,
+}
+
+impl HeadUnet {
+    pub fn load(cfg: &HeadUnetConfig, w: &WeightMap, dev: &Device) -> Result<Self> {
+        cfg.validate()?;
+        let ch = cfg.ch;
+        let widths = level_widths(ch, &cfg.ch_multi)?;
+        let act = cfg.activation;
+        let pad = cfg.padding_type;
+        let in_embed = FrameLinear::load_conv1x1("encoder.in_embed.0", cfg.in_channel, ch, w, dev)?;
+        let time = TimeEmbedding::load(ch, w, dev)?;
+        let in_infuse = Infusion::load(
+            "encoder.in_infuse.mle_layer",
+            2 * ch,
+            ch,
+            act,
+            cfg.norm,
+            pad,
+            w,
+            dev,
+        )?;
+        let mut enc_down = Vec::new();
+        let mut enc_infuse = Vec::new();
+        for i in 0..cfg.levels() {
+            let (bi, bo) = (widths[i], widths[i + 1]);
+            enc_down.push(ResampleBlock::load(
+                &format!("encoder.mle_layers.{i}"),
+                bi,
+                bo,
+                false,
+                act,
+                pad,
+                w,
+                dev,
+            )?);
+            enc_infuse.push(Infusion::load(
+                &format!("encoder.infusion_layers.{i}.mle_layer"),
+                bo + ch,
+                bo,
+                act,
+                cfg.norm,
+                pad,
+                w,
+                dev,
+            )?);
+        }
+        let rev: Vec<usize> = widths.iter().rev().copied().collect();
+        let mut dec_up = Vec::new();
+        let mut dec_infuse = Vec::new();
+        for i in 0..cfg.levels() {
+            let (bi, bo) = (rev[i], rev[i + 1]);
+            dec_up.push(ResampleBlock::load(
+                &format!("decoder.mle_layers.{i}"),
+                bi,
+                bo,
+                true,
+                act,
+                pad,
+                w,
+                dev,
+            )?);
+            dec_infuse.push(Infusion::load(
+                &format!("decoder.infusion_layers.{i}.mle_layer"),
+                bo + ch,
+                bo,
+                act,
+                cfg.norm,
+                pad,
+                w,
+                dev,
+            )?);
+        }
+        let style_map = if cfg.use_identity {
+            Some(FrameLinear::load(
+                "decoder.style_map",
+                cfg.num_identity_classes,
+                ch,
+                false,
+                w,
+                dev,
+            )?)
+        } else {
+            None
+        };
+        let out_embed = FrameLinear::load(
+            HeadUnetConfig::out_prefix(cfg.final_activation.is_some()),
+            ch,
+            cfg.out_channel,
+            true,
+            w,
+            dev,
+        )?;
+        w.ensure_all_used(&["encoder.", "decoder."])?;
+        Ok(Self {
+            cfg: cfg.clone(),
+            in_embed,
+            time,
+            in_infuse,
+            enc_down,
+            enc_infuse,
+            dec_up,
+            dec_infuse,
+            style_map,
+            out_embed,
+        })
+    }
+
+    pub fn config(&self) -> &HeadUnetConfig {
+        &self.cfg
+    }
+
+    pub fn max_timesteps(&self) -> usize {
+        self.time.max_timesteps()
+    }
+
+    /// x0 prediction. `x_t`: `(B, T, in_channel)` (pose + flag), `audio_feat`: `(B, T, ch)` (zeros
+    /// for the unconditional branch), `one_hot`: `(B, classes)`, only used with `use_identity`.
+    pub fn forward(
+        &self,
+        x_t: &Tensor,
+        t: &[usize],
+        audio_feat: &Tensor,
+        one_hot: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        self.forward_impl(x_t, t, audio_feat, one_hot, None)
+    }
+
+    pub fn forward_traced(
+        &self,
+        x_t: &Tensor,
+        t: &[usize],
+        audio_feat: &Tensor,
+        one_hot: Option<&Tensor>,
+    ) -> Result<(Tensor, HeadTrace)> {
+        let mut trace = HeadTrace::default();
+        let out = self.forward_impl(x_t, t, audio_feat, one_hot, Some(&mut trace))?;
+        Ok((out, trace))
+    }
+
+    fn forward_impl(
+        &self,
+        x_t: &Tensor,
+        t: &[usize],
+        audio_feat: &Tensor,
+        one_hot: Option<&Tensor>,
+        mut trace: Option<&mut HeadTrace>,
+    ) -> Result<Tensor> {
+        let cfg = &self.cfg;
+        let (b, frames) = check_btc("x_t", x_t, None, None, cfg.in_channel)?;
+        check_btc("audio features", audio_feat, Some(b), Some(frames), cfg.ch)?;
+        check_frames(frames, cfg.levels())?;
+        if t.len() != b {
+            return Err(Error::InvalidInput(format!(
+                "{} timesteps given for a batch of {b}",
+                t.len()
+            )));
+        }
+        let mut a = audio_feat.transpose(1, 2)?.contiguous()?;
+        let x = self
+            .in_embed
+            .forward(x_t)?
+            .transpose(1, 2)?
+            .contiguous()?
+            .silu()?;
+        // The outermost skip is the input projection before the time embedding is added.
+        let mut skips = vec![x.clone()];
+        let x = x.broadcast_add(&self.time.forward(t)?)?;
+        let mut x = self.in_infuse.forward(&x, &a)?;
+        let mut audios = vec![a.clone()];
+        for (down, inf) in self.enc_down.iter().zip(&self.enc_infuse) {
+            x = down.forward(&x)?;
+            a = a.avg_pool1d(2)?;
+            x = inf.forward(&x, &a)?;
+            skips.push(x.clone());
+            audios.push(a.clone());
+        }
+        if let Some(tr) = trace.as_deref_mut() {
+            tr.enc_out = Some(x.clone());
+        }
+        skips.pop();
+        audios.pop();
+        for (up, inf) in self.dec_up.iter().zip(&self.dec_infuse) {
+            x = up.forward(&x)?;
+            let a = audios
+                .pop()
+                .ok_or_else(|| Error::Config("head U-Net level bookkeeping".into()))?;
+            x = inf.forward(&x, &a)?;
+            let s = skips
+                .pop()
+                .ok_or_else(|| Error::Config("head U-Net level bookkeeping".into()))?;
+            x = (x + s)?;
+        }
+        let mut x = x.transpose(1, 2)?.contiguous()?;
+        if let Some(style) = &self.style_map {
+            let oh = one_hot.ok_or_else(|| {
+                Error::InvalidInput(
+                    "this head model uses an identity one-hot; none was given".into(),
+                )
+            })?;
+            if oh.dims() != [b, cfg.num_identity_classes] {
+                return Err(Error::InvalidInput(format!(
+                    "identity one-hot has shape {:?}, expected ({b}, {})",
+                    oh.dims(),
+                    cfg.num_identity_classes
+                )));
+            }
+            x = x.broadcast_add(&style.forward(&oh.unsqueeze(1)?)?)?;
+        }
+        if let Some(tr) = trace {
+            tr.dec_pre_out = Some(x.clone());
+        }
+        apply_act(cfg.final_activation, self.out_embed.forward(&x)?)
+    }
+}
+
+/// `AvgPool1d(2, 2)` on `(B, C, T)`.
+trait AvgPool1d {
+    fn avg_pool1d(&self, k: usize) -> Result<Tensor>;
+}
+
+impl AvgPool1d for Tensor {
+    fn avg_pool1d(&self, k: usize) -> Result<Tensor> {
+        let (b, c, t) = self.dims3()?;
+        let n = t / k;
+        Ok(self.narrow(2, 0, n * k)?.reshape((b, c, n, k))?.mean(3)?)
+    }
+}

@@ -1,0 +1,567 @@
+//! facecast's model manifest (JSON), import of the authors' `args.yml`, loading of official
+//! `model*.pt` checkpoints, and `convert` (checkpoint → safetensors + manifest).
+//!
+//! Every value that the tensor shapes also reveal is cross-checked on load, so a manifest or
+//! `args.yml` that does not describe the weights is rejected with the mismatch named.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use super::face_unet::{FaceUnet, FaceUnetConfig};
+use super::head_unet::{HeadUnet, HeadUnetConfig};
+use super::unet_blocks::{Activation, NormKind, PaddingMode, WeightMap};
+use crate::diffusion::{DiffusionConfig, NoiseConfig, NoiseSchedule, VarianceType};
+use crate::{Error, Result};
+
+pub const MANIFEST_FORMAT: &str = "facecast-model";
+pub const MANIFEST_VERSION: u32 = 1;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelKind {
+    Face,
+    Head,
+}
+
+/// `manifest.json` beside a converted model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelManifest {
+    pub format: String,
+    pub version: u32,
+    pub kind: ModelKind,
+    /// Weights file, relative to the manifest.
+    pub weights: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub face: Option<FaceUnetConfig>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub head: Option<HeadUnetConfig>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diffusion: Option<DiffusionConfig>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise: Option<NoiseConfig>,
+    /// Whether the face checkpoint embeds its own wav2vec2 (`audio_encoder.*`).
+    #[serde(default)]
+    pub has_audio_encoder: bool,
+    /// Where the configuration came from (`args.yml` path, or "inferred from tensor shapes").
+    #[serde(default)]
+    pub config_source: String,
+}
+
+impl ModelManifest {
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
+            path: path.to_path_buf(),
+            source: e,
+        })?;
+        let m: Self = serde_json::from_str(&text).map_err(|e| Error::File {
+            path: path.to_path_buf(),
+            message: format!("not a facecast model manifest: {e}"),
+        })?;
+        if m.format != MANIFEST_FORMAT {
+            return Err(Error::File {
+                path: path.to_path_buf(),
+                message: format!("format is `{}`, expected `{MANIFEST_FORMAT}`", m.format),
+            });
+        }
+        if m.version != MANIFEST_VERSION {
+            return Err(Error::File {
+                path: path.to_path_buf(),
+                message: format!(
+                    "manifest version {} is not supported (this build reads {MANIFEST_VERSION})",
+                    m.version
+                ),
+            });
+        }
+        match (m.kind, &m.face, &m.head) {
+            (ModelKind::Face, Some(_), None) | (ModelKind::Head, None, Some(_)) => Ok(m),
+            _ => Err(Error::File {
+                path: path.to_path_buf(),
+                message: "manifest must have exactly the `face` or `head` section matching `kind`"
+                    .into(),
+            }),
+        }
+    }
+
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| Error::Config(format!("cannot serialise manifest: {e}")))?;
+        std::fs::write(path, text).map_err(|e| Error::Io {
+            path: path.to_path_buf(),
+            source: e,
+        })
+    }
+
+    /// Weights path resolved against the manifest's directory.
+    pub fn weights_path(&self, manifest_path: &Path) -> PathBuf {
+        manifest_path
+            .parent()
+            .unwrap_or_else(|| Path::new("."))
+            .join(&self.weights)
+    }
+
+    /// Checks the configuration against the weights (shapes) and loads the denoiser.
+    pub fn load_model(&self, w: &WeightMap, dev: &Device) -> Result<LoadedModel> {
+        match (self.kind, &self.face, &self.head) {
+            (ModelKind::Face, Some(cfg), _) => {
+                cfg.cross_check(w)?;
+                Ok(LoadedModel::Face(FaceUnet::load(cfg, w, dev)?))
+            }
+            (ModelKind::Head, _, Some(cfg)) => {
+                cfg.cross_check(w)?;
+                Ok(LoadedModel::Head(HeadUnet::load(cfg, w, dev)?))
+            }
+            _ => Err(Error::Config(
+                "manifest has no configuration for its kind".into(),
+            )),
+        }
+    }
+}
+
+pub enum LoadedModel {
+    Face(FaceUnet),
+    Head(HeadUnet),
+}
+
+/// Reads a manifest and its weights; returns the manifest, the weights (the face model's
+/// `audio_encoder.*` stay in there for the wav2vec2 loader) and the checked denoiser.
+pub fn load_manifest(path: &Path, dev: &Device) -> Result<(ModelManifest, WeightMap, LoadedModel)> {
+    let m = ModelManifest::read(path)?;
+    let w = WeightMap::new(read_tensors(&m.weights_path(path))?);
+    let model = m.load_model(&w, dev)?;
+    Ok((m, w, model))
+}
+
+/// Reads `.safetensors` or a torch `.pt`/`.pth`/`.bin` flat state dict (zip pickle).
+pub fn read_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {
+    let file_err = |message: String| Error::File {
+        path: path.to_path_buf(),
+        message,
+    };
+    if !path.exists() {
+        return Err(Error::Io {
+            path: path.to_path_buf(),
+            source: std::io::Error::new(std::io::ErrorKind::NotFound, "file not found"),
+        });
+    }
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    if ext == "safetensors" {
+        return candle_core::safetensors::load(path, &Device::Cpu)
+            .map_err(|e| file_err(format!("cannot read safetensors: {e}")));
+    }
+    let tensors = candle_core::pickle::read_all(path).map_err(|e| {
+        let msg = e.to_string();
+        if msg.contains("non-contiguous") {
+            file_err(format!(
+                "{msg}; the checkpoint stores strided tensors: re-save it with \
+                 `torch.save({{k: v.contiguous() for k, v in sd.items()}}, path)`"
+            ))
+        } else {
+            file_err(format!(
+                "cannot read the PyTorch checkpoint (expected a flat state dict saved by torch.save): {msg}"
+            ))
+        }
+    })?;
+    if tensors.is_empty() {
+        return Err(file_err(
+            "no tensors found; expected a flat state dict (not wrapped in `state_dict`/`model`)"
+                .into(),
+        ));
+    }
+    Ok(tensors.into_iter().collect())
+}
+
+// ---------------------------------------------------------------------------------------------
+// args.yml import
+
+fn get<'a>(v: &'a Value, key: &str) -> Option<&'a Value> {
+    v.get(key).filter(|x| !x.is_null())
+}
+
+fn req_usize(v: &Value, key: &str) -> Result<usize> {
+    get(v, key)
+        .and_then(|x| {
+            x.as_u64()
+                .or_else(|| x.as_str().and_then(|s| s.parse().ok()))
+        })
+        .map(|x| x as usize)
+        .ok_or_else(|| {
+            Error::Config(format!(
+                "model parameter `{key}` is missing or not a positive integer"
+            ))
+        })
+}
+
+fn opt_str<'a>(v: &'a Value, key: &str) -> Option<&'a str> {
+    get(v, key).and_then(|x| x.as_str())
+}
+
+fn ch_multi(v: &Value, default: &[usize]) -> Result<Vec<usize>> {
+    match get(v, "ch_multi") {
+        None => Ok(default.to_vec()),
+        Some(Value::Array(a)) => a
+            .iter()
+            .map(|x| {
+                x.as_u64()
+                    .map(|n| n as usize)
+                    .ok_or_else(|| Error::Config(format!("ch_multi entry {x} is not an integer")))
+            })
+            .collect(),
+        Some(Value::String(s)) => s
+            .trim_matches(|c| c == '[' || c == ']' || c == '(' || c == ')')
+            .split(',')
+            .filter(|p| !p.trim().is_empty())
+            .map(|p| {
+                p.trim()
+                    .parse()
+                    .map_err(|_| Error::Config(format!("ch_multi `{s}` is not a list of integers")))
+            })
+            .collect(),
+        Some(other) => Err(Error::Config(format!("ch_multi {other} is not a list"))),
+    }
+}
+
+/// Face constructor arguments (the `motion_model.params` of `args.yml`, or the fixtures'
+/// config.json entries) with the official defaults. `audio_dim` is the wav2vec2 width, which the
+/// official code hard-codes (768) and the checkpoint reveals.
+pub fn face_config_from_args(params: &Value, audio_dim: usize) -> Result<FaceUnetConfig> {
+    let cfg = FaceUnetConfig {
+        in_channel: req_usize(params, "in_channel")?,
+        out_channel: req_usize(params, "out_channel")?,
+        ch: req_usize(params, "ch")?,
+        ch_multi: ch_multi(params, &[1, 1])?,
+        activation: Activation::parse(Some(opt_str(params, "activation").unwrap_or("swish")))?,
+        norm: NormKind::parse(opt_str(params, "norm"))?,
+        padding_type: PaddingMode::parse(opt_str(params, "padding_type").unwrap_or("reflect"))?,
+        num_identity_classes: get(params, "num_identity_classes")
+            .map(|_| req_usize(params, "num_identity_classes"))
+            .transpose()?
+            .unwrap_or(8),
+        audio_dim,
+    };
+    if let Some(d) = opt_str(params, "dec_model") {
+        if d != "decoder_2layer_block_w_audio_new_layers" {
+            return Err(Error::Config(format!(
+                "face dec_model `{d}` is not supported (only decoder_2layer_block_w_audio_new_layers)"
+            )));
+        }
+    }
+    // A `null` activation in YAML means no activation layer.
+    let cfg = if params.get("activation").is_some_and(|v| v.is_null()) {
+        FaceUnetConfig {
+            activation: None,
+            ..cfg
+        }
+    } else {
+        cfg
+    };
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// Head constructor arguments with the official defaults.
+pub fn head_config_from_args(params: &Value) -> Result<HeadUnetConfig> {
+    let activation = if params.get("activation").is_some_and(|v| v.is_null()) {
+        None
+    } else {
+        Activation::parse(Some(opt_str(params, "activation").unwrap_or("swish")))?
+    };
+    let cfg = HeadUnetConfig {
+        in_channel: req_usize(params, "in_channel")?,
+        out_channel: req_usize(params, "out_channel")?,
+        ch: req_usize(params, "ch")?,
+        ch_multi: ch_multi(params, &[1, 1])?,
+        activation,
+        norm: NormKind::parse(opt_str(params, "norm"))?,
+        padding_type: PaddingMode::parse(opt_str(params, "padding_type").unwrap_or("reflect"))?,
+        use_identity: get(params, "use_identity")
+            .and_then(|v| v.as_bool())
+            .unwrap_or(false),
+        num_identity_classes: get(params, "num_identity_classes")
+            .map(|_| req_usize(params, "num_identity_classes"))
+            .transpose()?
+            .unwrap_or(8),
+        final_activation: Activation::parse(opt_str(params, "final_activation"))?,
+    };
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+fn enum_name(v: &Value) -> Option<String> {
+    // OmegaConf may write enums as `START_X`, `ModelMeanType.START_X` or a plain string.
+    v.as_str().map(|s| {
+        s.rsplit('.')
+            .next()
+            .unwrap_or(s)
+            .trim()
+            .to_ascii_uppercase()
+    })
+}
+
+/// Diffusion section (`diffusion.target` + `diffusion.params`) → configuration and noise sampler.
+pub fn diffusion_from_args(
+    target: &str,
+    params: &Value,
+) -> Result<(DiffusionConfig, Option<NoiseConfig>)> {
+    let schedule = NoiseSchedule::parse(opt_str(params, "noise_schedule").unwrap_or("cosine"))?;
+    let steps = req_usize(params, "diffusion_steps")?;
+    if let Some(m) = get(params, "model_mean_type") {
+        let name = enum_name(m).unwrap_or_default();
+        if name != "START_X" {
+            return Err(Error::Config(format!(
+                "model_mean_type `{m}` is not supported: the 3DiFACE models predict x0 (START_X)"
+            )));
+        }
+    }
+    let var = match get(params, "model_var_type").and_then(enum_name).as_deref() {
+        None | Some("FIXED_SMALL") => VarianceType::FixedSmall,
+        Some("FIXED_LARGE") => VarianceType::FixedLarge,
+        Some(other) => {
+            return Err(Error::Config(format!(
+                "model_var_type `{other}` is not supported (FIXED_SMALL or FIXED_LARGE)"
+            )))
+        }
+    };
+    if get(params, "rescale_timesteps").and_then(|v| v.as_bool()) == Some(true) {
+        return Err(Error::Config(
+            "rescale_timesteps=True cannot work with the positional timestep table".into(),
+        ));
+    }
+    let noise = match get(params, "noise_cfg") {
+        None => None,
+        Some(n) => Some(noise_from_args(n)?),
+    };
+    Ok((
+        DiffusionConfig {
+            noise_schedule: schedule,
+            diffusion_steps: steps,
+            model_var_type: var,
+            // The `_noclamp` head diffusion never clamps x0; the others clamp (clip_denoised=True).
+            clip_denoised: !target.contains("noclamp"),
+        },
+        noise,
+    ))
+}
+
+fn noise_from_args(n: &Value) -> Result<NoiseConfig> {
+    let target = opt_str(n, "target").unwrap_or("");
+    let class = target.rsplit('.').next().unwrap_or(target);
+    let p = get(n, "params").cloned().unwrap_or(Value::Null);
+    let scale = |default: f64| -> f32 {
+        get(&p, "std_scale")
+            .and_then(|v| v.as_f64())
+            .unwrap_or(default) as f32
+    };
+    match class {
+        "random_Noise" => Ok(NoiseConfig::Uniform {
+            std_scale: scale(1.0),
+        }),
+        "random_Noise_neg_one_2_pos_one" => Ok(NoiseConfig::SymmetricUniform {
+            std_scale: scale(1.0),
+        }),
+        "Disp_Noise" => {
+            let dir = PathBuf::from(opt_str(&p, "dataset_path").unwrap_or("."));
+            Ok(NoiseConfig::Disp {
+                mean_path: dir.join("disp_mean.npy"),
+                std_path: dir.join("disp_std.npy"),
+                std_scale: scale(1.0),
+            })
+        }
+        "Gaussian" | "gaussian" => Ok(NoiseConfig::Gaussian { std: scale(1.0) }),
+        other => Err(Error::Config(format!(
+            "noise sampler `{other}` is not supported (random_Noise, random_Noise_neg_one_2_pos_one, Disp_Noise)"
+        ))),
+    }
+}
+
+/// What `args.yml` says about a model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImportedArgs {
+    pub kind: ModelKind,
+    /// `motion_model.params` as written.
+    pub model_params: Value,
+    pub model_target: String,
+    pub diffusion: Option<DiffusionConfig>,
+    pub noise: Option<NoiseConfig>,
+}
+
+/// Parses an `args.yml` (OmegaConf dump of the training args).
+pub fn import_args_yml(path: &Path) -> Result<ImportedArgs> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    parse_args_yml(&text).map_err(|e| Error::File {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+pub fn parse_args_yml(text: &str) -> Result<ImportedArgs> {
+    let v: Value = serde_yaml::from_str(text)
+        .map_err(|e| Error::Config(format!("args.yml is not valid YAML: {e}")))?;
+    let mm = get(&v, "motion_model")
+        .ok_or_else(|| Error::Config("args.yml has no `motion_model` section".into()))?;
+    let target = opt_str(mm, "target").unwrap_or("").to_string();
+    let params = get(mm, "params")
+        .cloned()
+        .ok_or_else(|| Error::Config("args.yml has no `motion_model.params`".into()))?;
+    let kind = if target.contains("conv_head_model") || target.contains("head") {
+        ModelKind::Head
+    } else {
+        ModelKind::Face
+    };
+    let (diffusion, noise) = match get(&v, "diffusion") {
+        None => (None, None),
+        Some(d) => {
+            let dt = opt_str(d, "target").unwrap_or("");
+            let dp = get(d, "params").cloned().unwrap_or(Value::Null);
+            let (c, n) = diffusion_from_args(dt, &dp)?;
+            (Some(c), n)
+        }
+    };
+    Ok(ImportedArgs {
+        kind,
+        model_params: params,
+        model_target: target,
+        diffusion,
+        noise,
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// convert
+
+/// Audio width of a face checkpoint: from the embedded wav2vec2 if any, else the map's input.
+fn face_audio_dim(w: &WeightMap) -> Result<usize> {
+    w.shape("audio_feature_map.weight")
+        .and_then(|s| s.get(1).copied())
+        .ok_or_else(|| Error::MissingTensor {
+            name: "audio_feature_map.weight".into(),
+        })
+}
+
+fn guess_kind(w: &WeightMap) -> ModelKind {
+    if w.contains("audio_feature_map.weight") || w.contains("encoder.in_infuse.0.weight") {
+        ModelKind::Face
+    } else {
+        ModelKind::Head
+    }
+}
+
+/// `facecast convert`: reads an official checkpoint (`model*.pt`, or safetensors) and optionally
+/// its `args.yml`, checks the configuration against the tensor shapes and by loading the model,
+/// then writes `<out_dir>/model.safetensors` and `<out_dir>/manifest.json`. Without `args.yml`,
+/// what shapes cannot show takes the official defaults (swish, no norm, reflect padding).
+pub fn convert_checkpoint(
+    checkpoint: &Path,
+    args_yml: Option<&Path>,
+    out_dir: &Path,
+) -> Result<ModelManifest> {
+    let w = WeightMap::new(read_tensors(checkpoint)?);
+    let (kind, params, diffusion, noise, source) = match args_yml {
+        Some(p) => {
+            let a = import_args_yml(p)?;
+            (
+                a.kind,
+                Some(a.model_params),
+                a.diffusion,
+                a.noise,
+                p.display().to_string(),
+            )
+        }
+        None => (
+            guess_kind(&w),
+            None,
+            None,
+            None,
+            "inferred from tensor shapes (official defaults for activation, norm, padding)"
+                .to_string(),
+        ),
+    };
+    let mut manifest = ModelManifest {
+        format: MANIFEST_FORMAT.into(),
+        version: MANIFEST_VERSION,
+        kind,
+        weights: "model.safetensors".into(),
+        face: None,
+        head: None,
+        diffusion,
+        noise,
+        has_audio_encoder: w.names().any(|n| n.starts_with("audio_encoder.")),
+        config_source: source,
+    };
+    match kind {
+        ModelKind::Face => {
+            let audio_dim = face_audio_dim(&w)?;
+            let cfg = match &params {
+                Some(p) => face_config_from_args(p, audio_dim)?,
+                None => {
+                    let inf = FaceUnetConfig::infer_from_weights(&w)?;
+                    FaceUnetConfig {
+                        in_channel: inf.in_channel,
+                        out_channel: inf.out_channel,
+                        ch: inf.ch,
+                        ch_multi: inf.ch_multi,
+                        activation: Some(Activation::Swish),
+                        norm: None,
+                        padding_type: PaddingMode::Reflect,
+                        num_identity_classes: inf.num_identity_classes,
+                        audio_dim,
+                    }
+                }
+            };
+            manifest.face = Some(cfg);
+        }
+        ModelKind::Head => {
+            let cfg = match &params {
+                Some(p) => head_config_from_args(p)?,
+                None => {
+                    let inf = HeadUnetConfig::infer_from_weights(&w)?;
+                    HeadUnetConfig {
+                        in_channel: inf.in_channel,
+                        out_channel: inf.out_channel,
+                        ch: inf.ch,
+                        ch_multi: inf.ch_multi,
+                        activation: Some(Activation::Swish),
+                        norm: None,
+                        padding_type: PaddingMode::Reflect,
+                        use_identity: inf.identity_classes.is_some(),
+                        num_identity_classes: inf.identity_classes.unwrap_or(8),
+                        final_activation: if inf.final_activation_present {
+                            Some(Activation::Swish)
+                        } else {
+                            None
+                        },
+                    }
+                }
+            };
+            manifest.head = Some(cfg);
+        }
+    }
+    // Proves the configuration loads strictly before anything is written.
+    manifest.load_model(&w, &Device::Cpu)?;
+    std::fs::create_dir_all(out_dir).map_err(|e| Error::Io {
+        path: out_dir.to_path_buf(),
+        source: e,
+    })?;
+    let mut out: HashMap<String, Tensor> = HashMap::new();
+    for (k, t) in w.tensors() {
+        // safetensors needs contiguous tensors; values are kept in their stored dtype.
+        out.insert(k.clone(), t.contiguous()?);
+    }
+    let weights = out_dir.join(&manifest.weights);
+    candle_core::safetensors::save(&out, &weights).map_err(|e| Error::File {
+        path: weights.clone(),
+        message: format!("cannot write safetensors: {e}"),
+    })?;
+    manifest.write(&out_dir.join("manifest.json"))?;
+    Ok(manifest)
+}

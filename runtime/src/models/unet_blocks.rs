@@ -1,0 +1,731 @@
+//! Layers shared by the 3DiFACE face and head denoisers: activations, norms, padded convolutions,
+//! the down/up blocks, the timestep embedding and a strict weight map.
+//!
+//! All tensors inside the U-Nets are channels-first `(B, C, T)`, as in the official code.
+
+use std::collections::{BTreeSet, HashMap};
+use std::sync::Mutex;
+
+use candle_core::{DType, Device, Tensor, D};
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+/// Named tensors of a checkpoint, with shape-checked access and a record of what was used, so a
+/// loader can reject tensors that the configuration does not explain (a strict load).
+pub struct WeightMap {
+    tensors: HashMap<String, Tensor>,
+    used: Mutex<BTreeSet<String>>,
+}
+
+impl WeightMap {
+    pub fn new(tensors: HashMap<String, Tensor>) -> Self {
+        Self {
+            tensors,
+            used: Mutex::new(BTreeSet::new()),
+        }
+    }
+
+    pub fn from_vec(tensors: Vec<(String, Tensor)>) -> Self {
+        Self::new(tensors.into_iter().collect())
+    }
+
+    pub fn contains(&self, name: &str) -> bool {
+        self.tensors.contains_key(name)
+    }
+
+    pub fn names(&self) -> impl Iterator<Item = &String> {
+        self.tensors.keys()
+    }
+
+    /// The shape of a tensor, if present (does not mark it as used).
+    pub fn shape(&self, name: &str) -> Option<Vec<usize>> {
+        self.tensors.get(name).map(|t| t.dims().to_vec())
+    }
+
+    pub fn tensors(&self) -> &HashMap<String, Tensor> {
+        &self.tensors
+    }
+
+    fn mark(&self, name: &str) {
+        if let Ok(mut used) = self.used.lock() {
+            used.insert(name.to_string());
+        }
+    }
+
+    /// Marks a tensor as consumed without reading it (duplicated buffers, counters).
+    pub fn mark_used(&self, name: &str) {
+        if self.contains(name) {
+            self.mark(name);
+        }
+    }
+
+    /// The tensor `name` as f32 on `device`, which must have exactly `shape`.
+    pub fn get(&self, name: &str, shape: &[usize], device: &Device) -> Result<Tensor> {
+        let t = self.tensors.get(name).ok_or_else(|| Error::MissingTensor {
+            name: name.to_string(),
+        })?;
+        if t.dims() != shape {
+            return Err(Error::TensorShape {
+                name: name.to_string(),
+                expected: shape.to_vec(),
+                found: t.dims().to_vec(),
+            });
+        }
+        self.mark(name);
+        Ok(t.to_dtype(DType::F32)?.to_device(device)?)
+    }
+
+    /// Names under `prefix` that no loader consumed.
+    pub fn unused_with_prefix(&self, prefix: &str) -> Vec<String> {
+        let used = self.used.lock().map(|u| u.clone()).unwrap_or_default();
+        let mut out: Vec<String> = self
+            .tensors
+            .keys()
+            .filter(|k| k.starts_with(prefix) && !used.contains(*k))
+            .cloned()
+            .collect();
+        out.sort();
+        out
+    }
+
+    /// Fails when tensors under one of `prefixes` were left unused: the configuration then does not
+    /// describe the checkpoint (for instance a norm the config does not mention).
+    pub fn ensure_all_used(&self, prefixes: &[&str]) -> Result<()> {
+        let mut left = Vec::new();
+        for p in prefixes {
+            left.extend(self.unused_with_prefix(p));
+        }
+        if left.is_empty() {
+            Ok(())
+        } else {
+            let shown: Vec<_> = left.iter().take(8).cloned().collect();
+            Err(Error::Config(format!(
+                "{} checkpoint tensor(s) are not used by this configuration (first: {}); \
+                 the configuration does not match the weights",
+                left.len(),
+                shown.join(", ")
+            )))
+        }
+    }
+}
+
+/// Activation factory of the official code; `None` means the layer is absent (the Sequential
+/// indices then shift, which the key layout reflects).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    Relu,
+    Leakyrelu,
+    Swish,
+    Sigmoid,
+}
+
+impl Activation {
+    pub fn parse(name: Option<&str>) -> Result<Option<Self>> {
+        match name {
+            None => Ok(None),
+            Some(s) => match s {
+                "relu" => Ok(Some(Self::Relu)),
+                "leakyrelu" => Ok(Some(Self::Leakyrelu)),
+                "swish" => Ok(Some(Self::Swish)),
+                "sigmoid" => Ok(Some(Self::Sigmoid)),
+                "None" | "none" | "null" => Ok(None),
+                other => Err(Error::Config(format!(
+                    "unknown activation `{other}` (expected relu, leakyrelu, swish, sigmoid or None)"
+                ))),
+            },
+        }
+    }
+
+    pub fn forward(self, x: &Tensor) -> Result<Tensor> {
+        Ok(match self {
+            Self::Relu => x.relu()?,
+            Self::Leakyrelu => candle_nn::ops::leaky_relu(x, 0.01)?,
+            Self::Swish => x.silu()?,
+            Self::Sigmoid => candle_nn::ops::sigmoid(x)?,
+        })
+    }
+}
+
+pub fn apply_act(act: Option<Activation>, x: Tensor) -> Result<Tensor> {
+    match act {
+        Some(a) => a.forward(&x),
+        None => Ok(x),
+    }
+}
+
+/// Norm factory (`Normalize`) of the official code. The names are the strings used in `args.yml`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum NormKind {
+    /// BatchNorm1d(eps 1e-6, affine), running statistics.
+    #[serde(rename = "batch")]
+    Batch,
+    /// BatchNorm1d(affine=False): running statistics only, torch's default eps 1e-5.
+    #[serde(rename = "batchfalse")]
+    BatchNoAffine,
+    /// GroupNorm(32, eps 1e-6, affine).
+    #[serde(rename = "Group")]
+    Group,
+    /// InstanceNorm1d: no parameters, statistics of each sample, eps 1e-5.
+    #[serde(rename = "instance")]
+    Instance,
+    /// GroupNorm(groups = C, affine=False), torch's default eps 1e-5.
+    #[serde(rename = "instancefalse")]
+    InstanceGroupNoAffine,
+    /// GroupNorm(1 group, affine), torch's default eps 1e-5.
+    #[serde(rename = "Layer")]
+    Layer,
+}
+
+impl NormKind {
+    pub fn parse(name: Option<&str>) -> Result<Option<Self>> {
+        match name {
+            None => Ok(None),
+            Some(s) => match s {
+                "batch" => Ok(Some(Self::Batch)),
+                "batchfalse" => Ok(Some(Self::BatchNoAffine)),
+                "Group" => Ok(Some(Self::Group)),
+                "instance" => Ok(Some(Self::Instance)),
+                "instancefalse" => Ok(Some(Self::InstanceGroupNoAffine)),
+                "Layer" => Ok(Some(Self::Layer)),
+                "None" | "none" | "null" => Ok(None),
+                other => Err(Error::Config(format!(
+                    "unknown norm `{other}` (expected batch, batchfalse, Group, instance, instancefalse, Layer or None)"
+                ))),
+            },
+        }
+    }
+
+    /// Whether the norm stores tensors in the state dict.
+    pub fn has_tensors(self) -> bool {
+        !matches!(self, Self::Instance | Self::InstanceGroupNoAffine)
+    }
+}
+
+/// A loaded norm layer for `(B, C, T)` inputs (inference mode).
+pub enum Norm {
+    /// Eval-mode batch norm folded to `x * scale + shift` per channel.
+    Batch {
+        scale: Tensor,
+        shift: Tensor,
+    },
+    Group {
+        groups: usize,
+        eps: f64,
+        affine: Option<(Tensor, Tensor)>,
+    },
+    Instance {
+        eps: f64,
+    },
+}
+
+impl Norm {
+    pub fn load(
+        kind: NormKind,
+        channels: usize,
+        prefix: &str,
+        w: &WeightMap,
+        dev: &Device,
+    ) -> Result<Self> {
+        let c = [channels];
+        let p = |n: &str| format!("{prefix}.{n}");
+        match kind {
+            NormKind::Batch | NormKind::BatchNoAffine => {
+                let eps = if kind == NormKind::Batch { 1e-6 } else { 1e-5 };
+                let mean = w.get(&p("running_mean"), &c, dev)?;
+                let var = w.get(&p("running_var"), &c, dev)?;
+                w.mark_used(&p("num_batches_tracked"));
+                let inv = (var + eps)?.sqrt()?.recip()?;
+                let (scale, shift) = if kind == NormKind::Batch {
+                    let g = w.get(&p("weight"), &c, dev)?;
+                    let b = w.get(&p("bias"), &c, dev)?;
+                    let scale = (g * inv)?;
+                    let shift = (b - (&mean * &scale)?)?;
+                    (scale, shift)
+                } else {
+                    let shift = (mean * &inv)?.neg()?;
+                    (inv, shift)
+                };
+                Ok(Self::Batch {
+                    scale: scale.reshape((1, channels, 1))?,
+                    shift: shift.reshape((1, channels, 1))?,
+                })
+            }
+            NormKind::Group | NormKind::Layer => {
+                let groups = if kind == NormKind::Group { 32 } else { 1 };
+                if channels % groups != 0 {
+                    return Err(Error::Config(format!(
+                        "GroupNorm with {groups} groups needs a channel count divisible by {groups}, got {channels}"
+                    )));
+                }
+                let eps = if kind == NormKind::Group { 1e-6 } else { 1e-5 };
+                let g = w.get(&p("weight"), &c, dev)?;
+                let b = w.get(&p("bias"), &c, dev)?;
+                Ok(Self::Group {
+                    groups,
+                    eps,
+                    affine: Some((g, b)),
+                })
+            }
+            NormKind::InstanceGroupNoAffine => Ok(Self::Group {
+                groups: channels,
+                eps: 1e-5,
+                affine: None,
+            }),
+            NormKind::Instance => Ok(Self::Instance { eps: 1e-5 }),
+        }
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        match self {
+            Self::Batch { scale, shift } => Ok(x.broadcast_mul(scale)?.broadcast_add(shift)?),
+            Self::Group {
+                groups,
+                eps,
+                affine,
+            } => {
+                let (b, c, t) = x.dims3()?;
+                let xg = x.reshape((b, *groups, (c / groups) * t))?;
+                let y = normalize_last(&xg, *eps)?.reshape((b, c, t))?;
+                match affine {
+                    Some((g, bias)) => Ok(y
+                        .broadcast_mul(&g.reshape((1, c, 1))?)?
+                        .broadcast_add(&bias.reshape((1, c, 1))?)?),
+                    None => Ok(y),
+                }
+            }
+            Self::Instance { eps } => normalize_last(x, *eps),
+        }
+    }
+}
+
+/// `(x − mean) / sqrt(var + eps)` over the last dimension, biased variance (as torch's norms).
+fn normalize_last(x: &Tensor, eps: f64) -> Result<Tensor> {
+    let mean = x.mean_keepdim(D::Minus1)?;
+    let xc = x.broadcast_sub(&mean)?;
+    let var = xc.sqr()?.mean_keepdim(D::Minus1)?;
+    Ok(xc.broadcast_div(&(var + eps)?.sqrt()?)?)
+}
+
+/// `padding_mode` of the k=3 convolutions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PaddingMode {
+    Zeros,
+    Reflect,
+    Replicate,
+    Circular,
+}
+
+impl PaddingMode {
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "zeros" => Ok(Self::Zeros),
+            "reflect" => Ok(Self::Reflect),
+            "replicate" => Ok(Self::Replicate),
+            "circular" => Ok(Self::Circular),
+            other => Err(Error::Config(format!(
+                "unknown padding_type `{other}` (expected zeros, reflect, replicate or circular)"
+            ))),
+        }
+    }
+}
+
+/// Pads the time axis of `(B, C, T)` by one frame on each side.
+fn pad1(x: &Tensor, mode: PaddingMode) -> Result<Tensor> {
+    let t = x.dim(2)?;
+    let (left, right) = match mode {
+        PaddingMode::Zeros => {
+            let (b, c, _) = x.dims3()?;
+            let z = Tensor::zeros((b, c, 1), x.dtype(), x.device())?;
+            (z.clone(), z)
+        }
+        PaddingMode::Reflect => {
+            // torch requires the padding to be smaller than the length.
+            if t < 2 {
+                return Err(Error::InvalidInput(format!(
+                    "reflect padding needs at least 2 frames at every U-Net level, got {t}; use more frames or fewer levels"
+                )));
+            }
+            (x.narrow(2, 1, 1)?, x.narrow(2, t - 2, 1)?)
+        }
+        PaddingMode::Replicate => (x.narrow(2, 0, 1)?, x.narrow(2, t - 1, 1)?),
+        PaddingMode::Circular => (x.narrow(2, t - 1, 1)?, x.narrow(2, 0, 1)?),
+    };
+    Ok(Tensor::cat(&[&left, x, &right], 2)?)
+}
+
+/// Conv1d with kernel 1, 2 (stride 2) or 3 (padding 1 in the configured mode).
+pub struct Conv1d {
+    weight: Tensor,
+    bias: Tensor,
+    kernel: usize,
+    stride: usize,
+    padding: PaddingMode,
+}
+
+impl Conv1d {
+    #[allow(clippy::too_many_arguments)]
+    pub fn load(
+        prefix: &str,
+        c_in: usize,
+        c_out: usize,
+        kernel: usize,
+        stride: usize,
+        padding: PaddingMode,
+        w: &WeightMap,
+        dev: &Device,
+    ) -> Result<Self> {
+        Ok(Self {
+            weight: w.get(&format!("{prefix}.weight"), &[c_out, c_in, kernel], dev)?,
+            bias: w
+                .get(&format!("{prefix}.bias"), &[c_out], dev)?
+                .reshape((1, c_out, 1))?,
+            kernel,
+            stride,
+            padding,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let y = if self.kernel == 3 {
+            pad1(x, self.padding)?.conv1d(&self.weight, 0, self.stride, 1, 1)?
+        } else {
+            x.conv1d(&self.weight, 0, self.stride, 1, 1)?
+        };
+        Ok(y.broadcast_add(&self.bias)?)
+    }
+}
+
+/// ConvTranspose1d(k=2, s=2, p=0): doubles the time axis. Weight layout `[in, out, 2]`.
+pub struct ConvTranspose1d {
+    weight: Tensor,
+    bias: Tensor,
+}
+
+impl ConvTranspose1d {
+    pub fn load(
+        prefix: &str,
+        c_in: usize,
+        c_out: usize,
+        w: &WeightMap,
+        dev: &Device,
+    ) -> Result<Self> {
+        Ok(Self {
+            weight: w.get(&format!("{prefix}.weight"), &[c_in, c_out, 2], dev)?,
+            bias: w
+                .get(&format!("{prefix}.bias"), &[c_out], dev)?
+                .reshape((1, c_out, 1))?,
+        })
+    }
+
+    /// `out[b, o, 2t + j] = Σ_i x[b, i, t]·W[i, o, j] + bias[o]`, as one matmul (candle's
+    /// conv_transpose1d gave wrong results for batch items after the first).
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, c_in, t) = x.dims3()?;
+        let c_out = self.weight.dim(1)?;
+        let w = self.weight.reshape((c_in, c_out * 2))?;
+        let y = x
+            .transpose(1, 2)?
+            .contiguous()?
+            .reshape((b * t, c_in))?
+            .matmul(&w)?
+            .reshape((b, t, c_out, 2))?
+            .permute((0, 2, 1, 3))?
+            .contiguous()?
+            .reshape((b, c_out, 2 * t))?;
+        Ok(y.broadcast_add(&self.bias)?)
+    }
+}
+
+/// `Downsample_without_norm` / `Upsample_without_norm`: a stride-2 (transposed) conv, act,
+/// a k=3 conv, act. Keys `mle_layer.0` and `mle_layer.2` (`.1` without activation).
+pub struct ResampleBlock {
+    first: Resample,
+    second: Conv1d,
+    act: Option<Activation>,
+}
+
+enum Resample {
+    Down(Conv1d),
+    Up(ConvTranspose1d),
+}
+
+impl ResampleBlock {
+    #[allow(clippy::too_many_arguments)]
+    pub fn load(
+        prefix: &str,
+        c_in: usize,
+        c_out: usize,
+        up: bool,
+        act: Option<Activation>,
+        padding: PaddingMode,
+        w: &WeightMap,
+        dev: &Device,
+    ) -> Result<Self> {
+        let first_p = format!("{prefix}.mle_layer.0");
+        let first = if up {
+            Resample::Up(ConvTranspose1d::load(&first_p, c_in, c_out, w, dev)?)
+        } else {
+            Resample::Down(Conv1d::load(
+                &first_p,
+                c_in,
+                c_out,
+                2,
+                2,
+                PaddingMode::Zeros,
+                w,
+                dev,
+            )?)
+        };
+        let second_idx = if act.is_some() { 2 } else { 1 };
+        let second = Conv1d::load(
+            &format!("{prefix}.mle_layer.{second_idx}"),
+            c_out,
+            c_out,
+            3,
+            1,
+            padding,
+            w,
+            dev,
+        )?;
+        Ok(Self { first, second, act })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let y = match &self.first {
+            Resample::Down(c) => c.forward(x)?,
+            Resample::Up(c) => c.forward(x)?,
+        };
+        let y = apply_act(self.act, y)?;
+        apply_act(self.act, self.second.forward(&y)?)
+    }
+}
+
+/// Infusion block: `Conv1d(k=3)` on the channel concatenation of motion and condition, then
+/// activation, then norm (in this order). `prefix` names the Sequential (`….0` is the conv).
+pub struct Infusion {
+    conv: Conv1d,
+    act: Option<Activation>,
+    norm: Option<Norm>,
+}
+
+impl Infusion {
+    #[allow(clippy::too_many_arguments)]
+    pub fn load(
+        prefix: &str,
+        c_in: usize,
+        c_out: usize,
+        act: Option<Activation>,
+        norm: Option<NormKind>,
+        padding: PaddingMode,
+        w: &WeightMap,
+        dev: &Device,
+    ) -> Result<Self> {
+        let conv = Conv1d::load(&format!("{prefix}.0"), c_in, c_out, 3, 1, padding, w, dev)?;
+        let norm_idx = if act.is_some() { 2 } else { 1 };
+        let norm = match norm {
+            Some(k) => Some(Norm::load(
+                k,
+                c_out,
+                &format!("{prefix}.{norm_idx}"),
+                w,
+                dev,
+            )?),
+            None => None,
+        };
+        Ok(Self { conv, act, norm })
+    }
+
+    /// `x`: motion `(B, Cm, T)`, `cond`: `(B, Cc, T)`.
+    pub fn forward(&self, x: &Tensor, cond: &Tensor) -> Result<Tensor> {
+        let y = self.conv.forward(&Tensor::cat(&[x, cond], 1)?)?;
+        let y = apply_act(self.act, y)?;
+        match &self.norm {
+            Some(n) => n.forward(&y),
+            None => Ok(y),
+        }
+    }
+}
+
+/// `TimestepEmbedder`: `pe[t]` → Linear → SiLU → Linear, returned as `(B, C, 1)`.
+pub struct TimeEmbedding {
+    pe: Tensor,
+    l1: candle_nn::Linear,
+    l2: candle_nn::Linear,
+}
+
+impl TimeEmbedding {
+    /// Reads the sinusoidal table from the checkpoint (it is stored twice, both copies are
+    /// accepted) and the two linear layers under `encoder.embed_timestep.time_embed`.
+    pub fn load(ch: usize, w: &WeightMap, dev: &Device) -> Result<Self> {
+        let a = "encoder.PPE.pe";
+        let b = "encoder.embed_timestep.sequence_pos_encoder.pe";
+        let name = if w.contains(a) { a } else { b };
+        let len = w
+            .shape(name)
+            .and_then(|s| s.first().copied())
+            .ok_or_else(|| Error::MissingTensor {
+                name: format!("{a} (or {b})"),
+            })?;
+        let pe = w.get(name, &[len, 1, ch], dev)?.reshape((len, ch))?;
+        let other = if name == a { b } else { a };
+        if w.contains(other) {
+            w.get(other, &[len, 1, ch], dev)?;
+        }
+        let lin = |i: usize| -> Result<candle_nn::Linear> {
+            let p = format!("encoder.embed_timestep.time_embed.{i}");
+            Ok(candle_nn::Linear::new(
+                w.get(&format!("{p}.weight"), &[ch, ch], dev)?,
+                Some(w.get(&format!("{p}.bias"), &[ch], dev)?),
+            ))
+        };
+        Ok(Self {
+            pe,
+            l1: lin(0)?,
+            l2: lin(2)?,
+        })
+    }
+
+    pub fn max_timesteps(&self) -> usize {
+        self.pe.dim(0).unwrap_or(0)
+    }
+
+    pub fn forward(&self, t: &[usize]) -> Result<Tensor> {
+        let max = self.max_timesteps();
+        if let Some(bad) = t.iter().find(|&&v| v >= max) {
+            return Err(Error::InvalidInput(format!(
+                "timestep {bad} is outside the positional table (0..{max})"
+            )));
+        }
+        let idx: Vec<u32> = t.iter().map(|&v| v as u32).collect();
+        let idx = Tensor::new(idx.as_slice(), self.pe.device())?;
+        let e = self.pe.index_select(&idx, 0)?;
+        let e = candle_core::Module::forward(&self.l1, &e)?.silu()?;
+        let e = candle_core::Module::forward(&self.l2, &e)?;
+        Ok(e.unsqueeze(2)?)
+    }
+}
+
+/// A per-frame `Linear` (torch layout `[out, in]`) applied to `(B, T, in)`.
+pub struct FrameLinear {
+    weight_t: Tensor,
+    bias: Option<Tensor>,
+}
+
+impl FrameLinear {
+    pub fn load(
+        prefix: &str,
+        c_in: usize,
+        c_out: usize,
+        bias: bool,
+        w: &WeightMap,
+        dev: &Device,
+    ) -> Result<Self> {
+        let weight = w.get(&format!("{prefix}.weight"), &[c_out, c_in], dev)?;
+        let bias = if bias {
+            Some(w.get(&format!("{prefix}.bias"), &[c_out], dev)?)
+        } else {
+            None
+        };
+        Ok(Self {
+            weight_t: weight.t()?.contiguous()?,
+            bias,
+        })
+    }
+
+    /// From a 1×1 Conv1d weight `[out, in, 1]`: same map, applied per frame.
+    pub fn load_conv1x1(
+        prefix: &str,
+        c_in: usize,
+        c_out: usize,
+        w: &WeightMap,
+        dev: &Device,
+    ) -> Result<Self> {
+        let weight = w.get(&format!("{prefix}.weight"), &[c_out, c_in, 1], dev)?;
+        let bias = w.get(&format!("{prefix}.bias"), &[c_out], dev)?;
+        Ok(Self {
+            weight_t: weight.reshape((c_out, c_in))?.t()?.contiguous()?,
+            bias: Some(bias),
+        })
+    }
+
+    pub fn out_dim(&self) -> usize {
+        self.weight_t.dim(1).unwrap_or(0)
+    }
+
+    /// `x`: `(B, T, in)` → `(B, T, out)`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, t, c) = x.dims3()?;
+        let y = x.reshape((b * t, c))?.matmul(&self.weight_t)?;
+        let y = match &self.bias {
+            Some(bias) => y.broadcast_add(bias)?,
+            None => y,
+        };
+        Ok(y.reshape((b, t, ()))?)
+    }
+}
+
+/// Number of `{prefix}.{i}.{suffix}` tensors with consecutive `i` from 0.
+pub fn count_indexed(w: &WeightMap, prefix: &str, suffix: &str) -> usize {
+    let mut n = 0;
+    while w.contains(&format!("{prefix}.{n}.{suffix}")) {
+        n += 1;
+    }
+    n
+}
+
+/// Checks `ch_multi` and returns the channel widths `[ch·m0, ch·m1, …]`.
+pub fn level_widths(ch: usize, ch_multi: &[usize]) -> Result<Vec<usize>> {
+    if ch == 0 {
+        return Err(Error::Config("ch must be positive".into()));
+    }
+    if ch_multi.is_empty() || ch_multi.contains(&0) {
+        return Err(Error::Config(format!(
+            "ch_multi must be a non-empty list of positive integers, got {ch_multi:?}"
+        )));
+    }
+    if ch_multi[0] != 1 {
+        // The input projection and the first infusion are built at width ch.
+        return Err(Error::Config(format!(
+            "ch_multi must start with 1 (the input projection has width ch), got {ch_multi:?}"
+        )));
+    }
+    Ok(ch_multi.iter().map(|m| m * ch).collect())
+}
+
+/// Validates `(B, T, C)` input shapes shared by both denoisers.
+pub fn check_btc(
+    name: &str,
+    x: &Tensor,
+    b: Option<usize>,
+    t: Option<usize>,
+    c: usize,
+) -> Result<(usize, usize)> {
+    let dims = x.dims();
+    if dims.len() != 3 {
+        return Err(Error::InvalidInput(format!(
+            "{name} must have shape (batch, frames, {c}), got {dims:?}"
+        )));
+    }
+    if dims[2] != c || b.is_some_and(|b| b != dims[0]) || t.is_some_and(|t| t != dims[1]) {
+        return Err(Error::InvalidInput(format!(
+            "{name} has shape {dims:?}, expected ({}, {}, {c})",
+            b.map_or("batch".to_string(), |v| v.to_string()),
+            t.map_or("frames".to_string(), |v| v.to_string()),
+        )));
+    }
+    Ok((dims[0], dims[1]))
+}
+
+/// Frame count must be divisible by `2^levels` (each level halves the time axis).
+pub fn check_frames(frames: usize, levels: usize) -> Result<()> {
+    let f = 1usize << levels;
+    if frames == 0 || frames % f != 0 {
+        return Err(Error::InvalidInput(format!(
+            "the number of frames ({frames}) must be a positive multiple of {f} for a U-Net with {levels} level(s)"
+        )));
+    }
+    Ok(())
+}

@@ -1,0 +1,167 @@
+//! Face denoiser parity against the official PyTorch code (fixtures in tests/data/face/).
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use candle_core::{Device, Tensor};
+use facecast_runtime::models::face_unet::{FaceUnet, FaceUnetConfig};
+use facecast_runtime::models::manifest::face_config_from_args;
+use facecast_runtime::models::unet_blocks::WeightMap;
+
+fn data(p: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(p)
+}
+
+fn load(p: &str) -> HashMap<String, Tensor> {
+    candle_core::safetensors::load(data(p), &Device::Cpu).expect("fixture file")
+}
+
+fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
+    assert_eq!(a.dims(), b.dims(), "shape mismatch");
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
+fn config(tag: &str, w: &WeightMap) -> FaceUnetConfig {
+    let all: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data("face/config.json")).unwrap()).unwrap();
+    // The fixture's audio_feature_map input width (32, tiny wav2vec2) comes from the weights,
+    // as for an official checkpoint (where it is 768).
+    let audio_dim = w.shape("audio_feature_map.weight").unwrap()[1];
+    face_config_from_args(&all[tag], audio_dim).expect("config")
+}
+
+fn check_model(tag: &str) {
+    let dev = Device::Cpu;
+    let w = WeightMap::new(load(&format!("face/{tag}.weights.safetensors")));
+    let cfg = config(tag, &w);
+    cfg.cross_check(&w).expect("config matches weights");
+    let model = FaceUnet::load(&cfg, &w, &dev).expect("load");
+    let inp = load("face/inputs.safetensors");
+    let io = load(&format!("face/{tag}.io.safetensors"));
+    let t = inp["t"].to_vec1::<i64>().unwrap()[0] as usize;
+    let x_t = &inp["x_t"];
+    let one_hot = &inp["one_hot"];
+    let feat = &io["audio_feat"];
+    let zeros = feat.zeros_like().unwrap();
+    let tol = 1e-5;
+    let mut report = Vec::new();
+    for (branch, a) in [("cond", feat), ("uncond", &zeros)] {
+        let (out, tr) = model.forward_traced(x_t, &[t], a, one_hot).unwrap();
+        let pairs = [
+            ("enc_in_embed", tr.enc_in_embed.unwrap()),
+            ("enc_in_infuse", tr.enc_in_infuse.unwrap()),
+            ("enc_out", tr.enc_out.unwrap()),
+            ("dec_pre_out", tr.dec_pre_out.unwrap()),
+        ];
+        for (name, got) in pairs {
+            let e = max_abs(&got, &io[&format!("{branch}.{name}")]);
+            report.push(format!("{branch}.{name}={e:.3e}"));
+            assert!(e <= tol, "{tag} {branch}.{name}: {e}");
+        }
+        let e = max_abs(&out, &io[&format!("x0_{branch}")]);
+        report.push(format!("x0_{branch}={e:.3e}"));
+        assert!(e <= tol, "{tag} x0_{branch}: {e}");
+    }
+    // CFG as one batch of 2.
+    let (c, u, g) = model.forward_cfg(x_t, t, feat, one_hot, 0.5).unwrap();
+    for (name, got) in [("x0_cond", c), ("x0_uncond", u), ("x0_cfg_scale0.5", g)] {
+        let e = max_abs(&got, &io[name]);
+        report.push(format!("batched {name}={e:.3e}"));
+        assert!(e <= tol, "{tag} batched {name}: {e}");
+    }
+    println!("{tag}: {}", report.join(" "));
+}
+
+#[test]
+fn face_m1_matches_pytorch() {
+    check_model("m1");
+}
+
+#[test]
+fn face_m12_matches_pytorch() {
+    check_model("m12");
+}
+
+#[test]
+fn face_config_mismatch_is_a_clear_error() {
+    let w = WeightMap::new(load("face/m12.weights.safetensors"));
+    let mut cfg = config("m12", &w);
+    cfg.ch_multi = vec![1];
+    let err = cfg.cross_check(&w).unwrap_err().to_string();
+    assert!(err.contains("ch_multi"), "{err}");
+    let err = FaceUnet::load(&cfg, &w, &Device::Cpu)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("not used"), "{err}");
+    let mut cfg = config("m12", &w);
+    cfg.ch = 32;
+    let err = cfg.cross_check(&w).unwrap_err().to_string();
+    assert!(err.contains("ch (width)"), "{err}");
+    let mut cfg = config("m12", &w);
+    cfg.num_identity_classes = 5;
+    assert!(cfg
+        .cross_check(&w)
+        .unwrap_err()
+        .to_string()
+        .contains("num_identity_classes"));
+    let mut cfg = config("m12", &w);
+    cfg.norm = Some(facecast_runtime::models::unet_blocks::NormKind::Layer);
+    assert!(cfg
+        .cross_check(&w)
+        .unwrap_err()
+        .to_string()
+        .contains("norm"));
+    let err = FaceUnet::load(&cfg, &w, &Device::Cpu)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("missing"), "{err}");
+    // ch_multi the official code cannot run.
+    let mut cfg = config("m12", &w);
+    cfg.ch_multi = vec![1, 1];
+    assert!(cfg.validate().is_err());
+}
+
+#[test]
+fn face_rejects_bad_inputs() {
+    let dev = Device::Cpu;
+    let w = WeightMap::new(load("face/m12.weights.safetensors"));
+    let model = FaceUnet::load(&config("m12", &w), &w, &dev).unwrap();
+    let inp = load("face/inputs.safetensors");
+    let io = load("face/m12.io.safetensors");
+    // 31 frames: not a multiple of 2 for one level.
+    let x = inp["x_t"].narrow(1, 0, 31).unwrap();
+    let a = io["audio_feat"].narrow(1, 0, 31).unwrap();
+    let err = model
+        .forward(&x, &[1], &a, &inp["one_hot"])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("multiple of 2"), "{err}");
+    let err = model
+        .forward(
+            &inp["x_t"],
+            &[1],
+            &io["audio_feat"].narrow(1, 0, 16).unwrap(),
+            &inp["one_hot"],
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("audio features"), "{err}");
+    let err = model
+        .forward(&inp["x_t"], &[6000], &io["audio_feat"], &inp["one_hot"])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("timestep"), "{err}");
+}
