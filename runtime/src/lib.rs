@@ -9,5 +9,6 @@ pub mod engine;
 pub mod error;
 pub mod kernels;
 pub mod models;
+pub mod sink;
 
 pub use error::{Error, Result};

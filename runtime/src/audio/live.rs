@@ -90,13 +90,13 @@ pub struct LiveCounters {
 
 /// A running capture. Dropping it stops the stream.
 pub struct LiveInput {
-    _stream: cpal::Stream,
+    pub(crate) stream: cpal::Stream,
     pub consumer: rtrb::Consumer<f32>,
     pub sample_rate: u32,
     pub device_channels: u16,
     pub device: String,
     pub counters: Arc<LiveCounters>,
-    failure: Arc<Mutex<Option<String>>>,
+    pub(crate) failure: Arc<Mutex<Option<String>>>,
 }
 
 impl LiveInput {
@@ -279,7 +279,7 @@ pub fn open(opts: &LiveOptions) -> Result<LiveInput> {
         .play()
         .map_err(|e| Error::InvalidInput(format!("{label}: cannot start capture: {e}")))?;
     Ok(LiveInput {
-        _stream: stream,
+        stream,
         consumer,
         sample_rate: rate,
         device_channels: channels as u16,

@@ -2,6 +2,7 @@
 
 pub mod plan;
 pub mod scheduler;
+pub mod stream;
 
 pub use plan::{Preset, WindowPlan};
 pub use scheduler::{Committed, Scheduler, WindowModel, WindowRequest};
