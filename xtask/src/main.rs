@@ -6,6 +6,8 @@ use std::process::Command;
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
+mod corpus;
+
 #[derive(Parser)]
 #[command(name = "xtask", about = "facecast developer tasks")]
 struct Cli {
@@ -29,6 +31,9 @@ enum Task {
         #[arg(long, short)]
         out: PathBuf,
     },
+    /// Build the synthetic training corpus: speech with exact phoneme timings and procedural
+    /// motion targets (see DATASET.md).
+    Corpus(corpus::CorpusArgs),
 }
 
 fn main() -> Result<()> {
@@ -39,6 +44,7 @@ fn main() -> Result<()> {
             rate,
             out,
         } => speech(&text, &voice, rate, &out),
+        Task::Corpus(args) => corpus::run(&args),
     }
 }
 

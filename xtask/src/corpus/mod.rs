@@ -1,0 +1,86 @@
+//! `cargo xtask corpus`: a synthetic speech corpus with exact phoneme timings and procedural
+//! motion targets, the training data of facecast's own default model. Format: DATASET.md.
+//!
+//! Data flow, one module per stage: [`text`] sentences → [`voices`] → [`espeak`] / [`festival`]
+//! speech + phoneme timeline → [`audio`] 16 kHz + prosody → [`articulation`] (mouth, jaw) and
+//! [`head`] (neck, brows) in a given [`styles`] style → [`motion`] recording → [`augment`]ed
+//! variants → [`dataset`] files, splits and manifest.
+
+pub mod articulation;
+pub mod audio;
+pub mod augment;
+pub mod dataset;
+pub mod espeak;
+pub mod festival;
+pub mod head;
+pub mod motion;
+pub mod phonemes;
+pub mod rng;
+pub mod styles;
+pub mod text;
+pub mod voices;
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Result};
+use clap::Args;
+
+/// Options of `cargo xtask corpus`.
+#[derive(Args, Debug, Clone)]
+pub struct CorpusArgs {
+    /// Output folder (created; must be empty or not exist unless --overwrite).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Number of sentences. Each is spoken once by a training voice; test sentences are also
+    /// spoken by held-out voices.
+    #[arg(long, default_value_t = 300)]
+    pub sentences: usize,
+    /// Augmented variants per training clip (0–4: noise at 36 dB and 24 dB below the speech,
+    /// reverb, gain), chosen in rotation.
+    #[arg(long, default_value_t = 2)]
+    pub augment: usize,
+    /// Voices held out of train/validation/test (the `test_voice` split), as `festival:NAME`,
+    /// `espeak:ACCENT` (all its variants) or `espeak:ACCENT+VARIANT`. Repeat the option for
+    /// more than one.
+    #[arg(long = "held-out-voice", default_values_t = voices::DEFAULT_HELD_OUT.map(String::from))]
+    pub held_out: Vec<String>,
+    /// Share of sentences for validation and for test (each).
+    #[arg(long, default_value_t = 0.1)]
+    pub holdout_share: f64,
+    /// Word list for the sentence templates (Debian package `wamerican`).
+    #[arg(long, default_value = text::DEFAULT_WORDS)]
+    pub words: PathBuf,
+    /// Random seed: the same seed gives the same corpus.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Worker threads.
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+    /// Replace the contents of an existing output folder.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+pub fn run(args: &CorpusArgs) -> Result<()> {
+    if args.sentences == 0 {
+        bail!("--sentences must be at least 1");
+    }
+    if args.augment > 4 {
+        bail!(
+            "--augment is {}, at most 4 (there are four kinds)",
+            args.augment
+        );
+    }
+    if !(0.0..0.5).contains(&args.holdout_share) {
+        bail!(
+            "--holdout-share is {}, expected 0 ≤ x < 0.5",
+            args.holdout_share
+        );
+    }
+    if args.jobs == 0 {
+        bail!("--jobs must be at least 1");
+    }
+    let summary = dataset::build(args)?;
+    println!("{summary}");
+    Ok(())
+}
