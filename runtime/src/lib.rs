@@ -10,5 +10,6 @@ pub mod error;
 pub mod kernels;
 pub mod models;
 pub mod sink;
+pub mod synth;
 
 pub use error::{Error, Result};

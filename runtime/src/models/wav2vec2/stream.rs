@@ -166,6 +166,22 @@ impl Wav2Vec2Stream {
     /// Feeds 16 kHz mono samples; runs the CNN on every complete frame and the transformer
     /// for every window that became due.
     pub fn push(&mut self, model: &Wav2Vec2Model, samples: &[f32]) -> Result<StreamStep> {
+        self.push_impl(model, samples, true)
+    }
+
+    /// As [`Self::push`], but only the incremental CNN (and video-rate resampling) runs: for
+    /// callers that run the transformer on windows of their own choosing
+    /// ([`Wav2Vec2Model::encode_cnn_features`]). `step.windows` stays empty.
+    pub fn push_features(&mut self, model: &Wav2Vec2Model, samples: &[f32]) -> Result<StreamStep> {
+        self.push_impl(model, samples, false)
+    }
+
+    fn push_impl(
+        &mut self,
+        model: &Wav2Vec2Model,
+        samples: &[f32],
+        windows: bool,
+    ) -> Result<StreamStep> {
         check_finite(samples, "audio")?;
         let mut samples = samples.to_vec();
         if self.cfg.normalize_input && !samples.is_empty() {
@@ -194,7 +210,11 @@ impl Wav2Vec2Stream {
             self.audio_start = keep_from;
         }
         step.frames = self.produce_frames();
-        while self.out_end >= self.next_emit {
+        if !windows {
+            // Nothing of the window machinery applies; keep only what interpolation still reads.
+            self.next_emit = self.out_end;
+        }
+        while windows && self.out_end >= self.next_emit {
             let end = self.next_emit;
             let start = end.saturating_sub(self.cfg.window);
             step.windows.push(self.window(model, start, end)?);

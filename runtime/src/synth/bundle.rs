@@ -1,0 +1,122 @@
+//! A holistic model bundle: `holistic.json` ties a face model (with its Wav2Vec2) and an optional
+//! head model together and says what their outputs mean (layout, template, pose statistics), which
+//! the per-network manifests (`models::manifest`) cannot know.
+//!
+//! ```json
+//! {
+//!   "format": "facecast-holistic", "version": 1,
+//!   "face": "face/manifest.json",
+//!   "audio_encoder": "wav2vec2/config.json",
+//!   "face_layout": {"groups": [{"kind": "arkit"}, {"kind": "jaw"}]},
+//!   "face_template": null,
+//!   "head": "head/manifest.json",
+//!   "head_mean": [-0.05855013, -0.0028288, -0.01964026],
+//!   "head_std": [0.11084834, 0.10225139, 0.08779355],
+//!   "identity": 2, "guidance": 0.5
+//! }
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use facecast_protocol::Layout;
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+pub const BUNDLE_FORMAT: &str = "facecast-holistic";
+pub const BUNDLE_VERSION: u32 = 1;
+
+/// The authors' HDTF head-pose statistics: model space = (pose − mean) / std.
+pub const HDTF_HEAD_MEAN: [f32; 3] = [-0.058_550_13, -0.002_828_8, -0.019_640_26];
+pub const HDTF_HEAD_STD: [f32; 3] = [0.110_848_34, 0.102_251_39, 0.087_793_55];
+
+fn default_identity() -> usize {
+    0
+}
+fn default_guidance() -> f64 {
+    0.5
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Bundle {
+    pub format: String,
+    pub version: u32,
+    /// Face model manifest, relative to this file.
+    pub face: PathBuf,
+    /// Hugging Face `config.json` of the face model's embedded Wav2Vec2 (`audio_encoder.*`).
+    pub audio_encoder: PathBuf,
+    /// What the face model's output channels are, in order.
+    pub face_layout: Layout,
+    /// Optional `.safetensors` with a `template` tensor added to the face output (vertex models:
+    /// the output is a displacement from the subject's neutral mesh).
+    #[serde(default)]
+    pub face_template: Option<PathBuf>,
+    /// Head model manifest (FLAME neck axis-angle), relative to this file.
+    #[serde(default)]
+    pub head: Option<PathBuf>,
+    #[serde(default)]
+    pub head_mean: Option<[f32; 3]>,
+    #[serde(default)]
+    pub head_std: Option<[f32; 3]>,
+    /// Default speaking style (identity class).
+    #[serde(default = "default_identity")]
+    pub identity: usize,
+    /// Default classifier-free guidance scale.
+    #[serde(default = "default_guidance")]
+    pub guidance: f64,
+    /// Free text: where the weights came from, how they were trained.
+    #[serde(default)]
+    pub description: String,
+}
+
+impl Bundle {
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+            path: path.into(),
+            source,
+        })?;
+        let b: Bundle = serde_json::from_str(&text).map_err(|e| Error::File {
+            path: path.into(),
+            message: format!("not a facecast model bundle: {e}"),
+        })?;
+        if b.format != BUNDLE_FORMAT || b.version != BUNDLE_VERSION {
+            return Err(Error::File {
+                path: path.into(),
+                message: format!(
+                    "format `{}` version {} is not `{BUNDLE_FORMAT}` version {BUNDLE_VERSION}",
+                    b.format, b.version
+                ),
+            });
+        }
+        if b.head.is_some() != b.head_mean.is_some() || b.head.is_some() != b.head_std.is_some() {
+            return Err(Error::File {
+                path: path.into(),
+                message: "`head`, `head_mean` and `head_std` must be given together".into(),
+            });
+        }
+        if let Some(s) = b.head_std {
+            if s.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+                return Err(Error::File {
+                    path: path.into(),
+                    message: format!("head_std {s:?} must be positive"),
+                });
+            }
+        }
+        Ok(b)
+    }
+
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| Error::Config(format!("cannot serialise the bundle: {e}")))?;
+        std::fs::write(path, text).map_err(|source| Error::Io {
+            path: path.into(),
+            source,
+        })
+    }
+
+    /// `p` resolved against the bundle file's folder.
+    pub fn resolve(path: &Path, p: &Path) -> PathBuf {
+        path.parent().unwrap_or_else(|| Path::new(".")).join(p)
+    }
+}

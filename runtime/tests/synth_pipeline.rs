@@ -1,0 +1,250 @@
+//! The holistic pipeline (Wav2Vec2 → face diffusion ‖ head SGDiff) on the fixtures' small random
+//! models, offline and streaming. Parity of each network is tested in the *_parity tests; these
+//! tests check how the pieces are put together.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+use facecast_protocol::{Group, Layout};
+use facecast_runtime::diffusion::{
+    DiffusionConfig, NoiseConfig, NoiseSchedule, Sampling, VarianceType,
+};
+use facecast_runtime::engine::stream::{self, Pacing, Source, StreamOptions};
+use facecast_runtime::engine::{Preset, Scheduler, WindowModel, WindowPlan};
+use facecast_runtime::models::manifest::{
+    face_config_from_args, head_config_from_args, read_tensors, ModelKind, ModelManifest,
+    MANIFEST_FORMAT, MANIFEST_VERSION,
+};
+use facecast_runtime::synth::bundle::{
+    Bundle, BUNDLE_FORMAT, BUNDLE_VERSION, HDTF_HEAD_MEAN, HDTF_HEAD_STD,
+};
+use facecast_runtime::synth::render::{render, Keep, RenderOptions};
+use facecast_runtime::synth::streaming::{FeatureOptions, StreamingSynth};
+use facecast_runtime::synth::{Holistic, SynthOptions};
+
+fn data(p: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(p)
+}
+
+fn diffusion() -> DiffusionConfig {
+    DiffusionConfig {
+        noise_schedule: NoiseSchedule::Cosine,
+        diffusion_steps: 10,
+        model_var_type: VarianceType::FixedSmall,
+        clip_denoised: true,
+    }
+}
+
+/// A bundle of the face model `m12` (with its tiny Wav2Vec2) and the head model `m124`.
+fn bundle(dir: &Path, with_head: bool) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data("face/config.json")).unwrap()).unwrap();
+    std::fs::copy(
+        data("face/m12.weights.safetensors"),
+        dir.join("face.safetensors"),
+    )
+    .unwrap();
+    let face = ModelManifest {
+        format: MANIFEST_FORMAT.into(),
+        version: MANIFEST_VERSION,
+        kind: ModelKind::Face,
+        weights: "face.safetensors".into(),
+        face: Some(face_config_from_args(&cfg["m12"], 32).unwrap()),
+        head: None,
+        diffusion: Some(diffusion()),
+        noise: Some(NoiseConfig::Gaussian { std: 1.0 }),
+        has_audio_encoder: true,
+        config_source: "tests/data/face/config.json".into(),
+    };
+    face.write(&dir.join("face.json")).unwrap();
+    std::fs::copy(data("face/w2v_tiny_config.json"), dir.join("w2v.json")).unwrap();
+    let mut head_path = None;
+    if with_head {
+        let hcfg: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(data("head/config.json")).unwrap())
+                .unwrap();
+        std::fs::copy(
+            data("head/m124.weights.safetensors"),
+            dir.join("head.safetensors"),
+        )
+        .unwrap();
+        let head = ModelManifest {
+            format: MANIFEST_FORMAT.into(),
+            version: MANIFEST_VERSION,
+            kind: ModelKind::Head,
+            weights: "head.safetensors".into(),
+            face: None,
+            head: Some(head_config_from_args(&hcfg["m124"]).unwrap()),
+            diffusion: Some(diffusion()),
+            noise: Some(NoiseConfig::Gaussian { std: 1.0 }),
+            has_audio_encoder: false,
+            config_source: "tests/data/head/config.json".into(),
+        };
+        head.write(&dir.join("head.json")).unwrap();
+        head_path = Some("head.json".into());
+    }
+    let b = Bundle {
+        format: BUNDLE_FORMAT.into(),
+        version: BUNDLE_VERSION,
+        face: "face.json".into(),
+        audio_encoder: "w2v.json".into(),
+        face_layout: Layout::new(vec![Group::Vertices { count: 10 }]).unwrap(),
+        face_template: None,
+        head: head_path,
+        head_mean: with_head.then_some(HDTF_HEAD_MEAN),
+        head_std: with_head.then_some(HDTF_HEAD_STD),
+        identity: 2,
+        guidance: 0.5,
+        description: "fixture models with random weights".into(),
+    };
+    let p = dir.join("holistic.json");
+    b.write(&p).unwrap();
+    p
+}
+
+fn tmp(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("facecast-synth-{}-{name}", std::process::id()))
+}
+
+fn opts(seed: u64) -> SynthOptions {
+    SynthOptions {
+        sampling: Sampling::Full,
+        guidance: 0.5,
+        seed,
+        identity: 2,
+        head: true,
+    }
+}
+
+fn wav_raw() -> Vec<f32> {
+    let t = read_tensors(&data("face/inputs.safetensors")).unwrap();
+    t["wav_raw"]
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap()
+}
+
+#[test]
+fn clip_features_match_the_authors_audio_chain() {
+    let synth = Holistic::load(&bundle(&tmp("feat"), false), opts(0)).unwrap();
+    let inputs = read_tensors(&data("face/inputs.safetensors")).unwrap();
+    let io = read_tensors(&data("face/m12.io.safetensors")).unwrap();
+    let audio = inputs["audio"]
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    let feat = synth.clip_features_normalised(&audio, 32).unwrap();
+    let want = &io["audio_feat"];
+    let d = (feat - want)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(d <= 2e-5, "audio_feat differs by {d}");
+}
+
+#[test]
+fn render_is_seeded_keeps_edits_and_covers_every_frame() {
+    let synth = Holistic::load(&bundle(&tmp("render"), true), opts(7)).unwrap();
+    let layout = synth.layout();
+    assert_eq!(layout.len(), 30 + 3);
+    let audio = wav_raw(); // 2.2 s at 16 kHz
+    let frames = 66;
+    let a = render(&synth, &audio, None, RenderOptions::default(), None).unwrap();
+    assert_eq!(a.len(), frames * 33);
+    assert!(a.iter().all(|v| v.is_finite()));
+    let b = render(&synth, &audio, None, RenderOptions::default(), None).unwrap();
+    assert_eq!(a, b, "same seed, same motion");
+    let other = Holistic::load(&bundle(&tmp("render2"), true), opts(8)).unwrap();
+    let c = render(&other, &audio, None, RenderOptions::default(), None).unwrap();
+    assert_ne!(a, c, "another seed gives another sample");
+
+    // Edit: keep frames 0-19 and 50-65 of the face, head keyframes every 10 frames.
+    let keep = Keep {
+        face: (0..frames).map(|f| f < 20 || f >= 50).collect(),
+        head: (0..frames).map(|f| f % 10 == 0).collect(),
+    };
+    let e = render(
+        &other,
+        &audio,
+        Some((&a, &keep)),
+        RenderOptions::default(),
+        None,
+    )
+    .unwrap();
+    for f in 0..frames {
+        let (x, y) = (&a[f * 33..(f + 1) * 33], &e[f * 33..(f + 1) * 33]);
+        if keep.face[f] {
+            assert_eq!(&x[..30], &y[..30], "kept face frame {f} changed");
+        }
+        if keep.head[f] {
+            assert_eq!(&x[30..], &y[30..], "head keyframe {f} changed");
+        }
+    }
+    assert_ne!(
+        &a[25 * 33..26 * 33],
+        &e[25 * 33..26 * 33],
+        "frame 25 was not regenerated"
+    );
+}
+
+#[test]
+fn long_clips_render_in_overlapping_windows() {
+    let synth = Holistic::load(&bundle(&tmp("long"), true), opts(3)).unwrap();
+    let audio = wav_raw();
+    // Windows of 32 frames sharing 8: 66 frames need 3 windows.
+    let o = RenderOptions {
+        max_window: 32,
+        overlap: 8,
+    };
+    let mut calls = vec![];
+    let v = render(
+        &synth,
+        &audio,
+        None,
+        o,
+        Some(&mut |d, n| calls.push((d, n))),
+    )
+    .unwrap();
+    assert_eq!(v.len(), 66 * 33);
+    assert_eq!(calls, vec![(1, 3), (2, 3), (3, 3)]);
+    assert!(v.iter().all(|x| x.is_finite()));
+}
+
+#[test]
+fn streaming_keeps_context_frames_and_sends_every_frame() {
+    let synth = Holistic::load(&bundle(&tmp("stream"), true), opts(1)).unwrap();
+    let model = StreamingSynth::new(synth, FeatureOptions::default()).unwrap();
+    let plan = WindowPlan::from_preset(Preset::Balanced, model.frame_multiple()).unwrap();
+    let mut sched = Scheduler::new(model, plan).unwrap();
+    let mut rec =
+        facecast_runtime::sink::Recorder::for_layout((*sched.layout().clone()).clone()).unwrap();
+    let st = stream::run(
+        &mut sched,
+        Source::File {
+            samples: wav_raw(),
+            rate: 16_000,
+            pacing: Pacing::AsFastAsPossible,
+        },
+        None,
+        Some(&mut rec),
+        &StreamOptions::default(),
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+    assert_eq!(st.frames, 66);
+    assert_eq!(
+        st.max_context_deviation, 0.0,
+        "the model changed frames already sent"
+    );
+    let idx: Vec<u64> = rec.recording().frames().iter().map(|f| f.index()).collect();
+    assert_eq!(idx, (0..66).collect::<Vec<_>>());
+}
