@@ -126,16 +126,25 @@ impl Decoder {
                     ))
                 })?;
                 let header = Header::parse(first)?;
+                if header.count as usize != rest.len() {
+                    return Err(Error::Malformed(format!(
+                        "frame {} part {}: header announces {} messages, the bundle has {}",
+                        header.index,
+                        header.part,
+                        header.count,
+                        rest.len()
+                    )));
+                }
                 self.check_no_header(&rest)?;
                 self.add_part(header, Some(b.timetag.into()), namespace, rest)
             }
             OscPacket::Message(m) => {
                 if let Some(namespace) = self.header_namespace(&m.addr)? {
                     let header = Header::parse(&m)?;
-                    if header.part != 0 {
+                    if header.part != 0 || header.count != 0 {
                         return Err(Error::Malformed(format!(
-                            "{}: a bare header must be part 0, found part {}",
-                            m.addr, header.part
+                            "{}: a bare header must be part 0 with count 0, found part {} count {}",
+                            m.addr, header.part, header.count
                         )));
                     }
                     if self.unbundled.take().is_some() {

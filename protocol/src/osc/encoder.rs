@@ -99,6 +99,7 @@ impl Encoder {
                     time: 0.0,
                     part: 0,
                     parts: 1,
+                    count: 0,
                 }
                 .message(&self.header_addr);
                 max.saturating_sub(16 + 4 + message_size(&header) + 4)

@@ -32,13 +32,16 @@ pub(crate) fn message_size(m: &OscMessage) -> usize {
     pad4(m.addr.len() + 1) + pad4(m.args.len() + 2) + args
 }
 
-/// The first message of every datagram of a frame: `(i index)(f time)(i part)(i parts)`.
+/// The first message of every datagram of a frame:
+/// `(i index)(f time)(i part)(i parts)(i count)`, where `count` is the number of messages after
+/// the header in this datagram (so a datagram truncated at a message boundary is detected).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) struct Header {
     pub index: u64,
     pub time: f32,
     pub part: u32,
     pub parts: u32,
+    pub count: u32,
 }
 
 impl Header {
@@ -50,6 +53,7 @@ impl Header {
                 OscType::Float(self.time),
                 OscType::Int(self.part as i32),
                 OscType::Int(self.parts as i32),
+                OscType::Int(self.count as i32),
             ],
         }
     }
@@ -57,8 +61,9 @@ impl Header {
     /// Parse a header's arguments; errors on wrong types, negative values, `part >= parts`.
     pub fn parse(m: &OscMessage) -> Result<Header> {
         match m.args.as_slice() {
-            [OscType::Int(index), OscType::Float(time), OscType::Int(part), OscType::Int(parts)] => {
-                if *index < 0 || *part < 0 || *parts <= 0 || part >= parts {
+            [OscType::Int(index), OscType::Float(time), OscType::Int(part), OscType::Int(parts), OscType::Int(count)] =>
+            {
+                if *index < 0 || *part < 0 || *parts <= 0 || part >= parts || *count < 0 {
                     return Err(Error::Malformed(format!(
                         "{}: frame {index} part {part} of {parts} is out of range",
                         m.addr
@@ -78,10 +83,11 @@ impl Header {
                     time: *time,
                     part: *part as u32,
                     parts: *parts as u32,
+                    count: *count as u32,
                 })
             }
             _ => Err(Error::Malformed(format!(
-                "{}: expected arguments (i frame)(f time)(i part)(i parts), got {}",
+                "{}: expected arguments (i frame)(f time)(i part)(i parts)(i count), got {}",
                 m.addr,
                 type_tags(m)
             ))),
@@ -140,6 +146,7 @@ pub(crate) fn packetize(
             time,
             part: 0,
             parts: 1,
+            count: 0,
         }
         .message(header_addr),
     );
@@ -195,11 +202,16 @@ pub(crate) fn packetize(
 
     let mut out = Vec::with_capacity(groups.len());
     for (part, group) in groups.into_iter().enumerate() {
+        let count = match packing {
+            Packing::Bundled => group.len() as u32,
+            Packing::Unbundled => 0,
+        };
         let header = Header {
             index,
             time,
             part: part as u32,
             parts,
+            count,
         }
         .message(header_addr);
         let packet = match packing {
