@@ -165,3 +165,51 @@ fn face_rejects_bad_inputs() {
         .to_string();
     assert!(err.contains("timestep"), "{err}");
 }
+
+#[test]
+fn face_convert_with_args_yml_and_manifest_load() {
+    use facecast_runtime::models::manifest::{convert_checkpoint, load_manifest, LoadedModel};
+    let dir = std::env::temp_dir().join(format!("facecast-face-convert-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let args = dir.join("args.yml");
+    std::fs::write(
+        &args,
+        "motion_model:\n  target: model.cond_model_for_win30.diffnoise_2_motion_concat_w_audio_cond.unet_w_cond_mask\n  params:\n    in_channel: 30\n    out_channel: 30\n    ch: 16\n    ch_multi: [1, 2]\n    activation: swish\n    norm: None\n    padding_type: reflect\n    num_identity_classes: 8\n    dec_model: decoder_2layer_block_w_audio_new_layers\n    cond_mode: cond\n    cond_mask_prob: 0.1\n    dataset: vocaset\ndiffusion:\n  target: diffusion.motiondiffuse_w_cust_noise_losses.GaussianDiffusion\n  params:\n    noise_schedule: linear\n    diffusion_steps: 1000\n    model_mean_type: START_X\n    model_var_type: FIXED_LARGE\n    noise_cfg:\n      target: diffusion.Disp_noise_sampler.random_Noise_neg_one_2_pos_one\n      params:\n        std_scale: 0.5\n",
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let m = convert_checkpoint(&data("face/m12.weights.safetensors"), Some(&args), &out).unwrap();
+    assert!(m.has_audio_encoder);
+    let d = m.diffusion.clone().unwrap();
+    assert!(d.clip_denoised);
+    assert_eq!(
+        d.model_var_type,
+        facecast_runtime::diffusion::VarianceType::FixedLarge
+    );
+    let (_, w, model) = load_manifest(&out.join("manifest.json"), &Device::Cpu).unwrap();
+    // The embedded wav2vec2 travels with the converted weights.
+    assert!(w.contains("audio_encoder.feature_projection.projection.weight"));
+    let LoadedModel::Face(model) = model else {
+        panic!("expected a face model")
+    };
+    let inp = load("face/inputs.safetensors");
+    let io = load("face/m12.io.safetensors");
+    let x0 = model
+        .forward(&inp["x_t"], &[123], &io["audio_feat"], &inp["one_hot"])
+        .unwrap();
+    assert!(max_abs(&x0, &io["x0_cond"]) <= 1e-5);
+    // A ch_multi the weights contradict is refused before anything is written.
+    let bad = std::fs::read_to_string(&args)
+        .unwrap()
+        .replace("ch_multi: [1, 2]", "ch_multi: [1]");
+    std::fs::write(&args, bad).unwrap();
+    let err = convert_checkpoint(
+        &data("face/m12.weights.safetensors"),
+        Some(&args),
+        &dir.join("bad"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("ch_multi"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -5,5 +5,7 @@ pub mod sampler;
 pub mod schedule;
 
 pub use noise::{NoiseConfig, NoiseSource, RecordedNoise};
-pub use sampler::{DiffusionConfig, FaceInpaint, HeadGuide, Sampler, Sampling, StepSubset, VarianceType};
+pub use sampler::{
+    DiffusionConfig, FaceInpaint, HeadGuide, Sampler, Sampling, StepSubset, VarianceType,
+};
 pub use schedule::{space_timesteps, NoiseSchedule, Schedule};

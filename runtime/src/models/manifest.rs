@@ -448,6 +448,28 @@ fn face_audio_dim(w: &WeightMap) -> Result<usize> {
         })
 }
 
+/// Norm kind from the tensors of the first infusion's norm, when the key set decides it.
+/// Group and Layer norms store the same tensors, so those need `args.yml`.
+fn infer_norm(w: &WeightMap, infuse_prefix: &str) -> Result<Option<NormKind>> {
+    let norm_keys: Vec<&String> = w
+        .names()
+        .filter(|n| n.starts_with(infuse_prefix) && !n.starts_with(&format!("{infuse_prefix}0.")))
+        .collect();
+    if norm_keys.is_empty() {
+        return Ok(None);
+    }
+    let has = |suffix: &str| norm_keys.iter().any(|k| k.ends_with(suffix));
+    match (has(".running_mean"), has(".weight")) {
+        (true, true) => Ok(Some(NormKind::Batch)),
+        (true, false) => Ok(Some(NormKind::BatchNoAffine)),
+        _ => Err(Error::Config(
+            "the checkpoint has affine norm tensors (GroupNorm with 32 groups or with 1 group); \
+             their kind cannot be read from the shapes: pass the run's args.yml"
+                .into(),
+        )),
+    }
+}
+
 fn guess_kind(w: &WeightMap) -> ModelKind {
     if w.contains("audio_feature_map.weight") || w.contains("encoder.in_infuse.0.weight") {
         ModelKind::Face
@@ -511,7 +533,7 @@ pub fn convert_checkpoint(
                         ch: inf.ch,
                         ch_multi: inf.ch_multi,
                         activation: Some(Activation::Swish),
-                        norm: None,
+                        norm: infer_norm(&w, "encoder.in_infuse.")?,
                         padding_type: PaddingMode::Reflect,
                         num_identity_classes: inf.num_identity_classes,
                         audio_dim,
@@ -531,7 +553,7 @@ pub fn convert_checkpoint(
                         ch: inf.ch,
                         ch_multi: inf.ch_multi,
                         activation: Some(Activation::Swish),
-                        norm: None,
+                        norm: infer_norm(&w, "encoder.in_infuse.mle_layer.")?,
                         padding_type: PaddingMode::Reflect,
                         use_identity: inf.identity_classes.is_some(),
                         num_identity_classes: inf.identity_classes.unwrap_or(8),
