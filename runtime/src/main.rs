@@ -1,13 +1,43 @@
 //! `facecast`: speech in, face and head animation out over OSC.
 
-use clap::Parser;
+mod cli;
+
+use clap::{Parser, Subcommand};
 
 /// Speech-driven 3D face and head animation (3DiFACE) streamed over OSC.
 #[derive(Parser, Debug)]
-#[command(name = "facecast", version, about)]
-struct Cli {}
+#[command(name = "facecast", version)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Animate a speech file offline (face + head) and write the animation (JSON or CSV).
+    Render(cli::render::RenderArgs),
+    /// Re-generate parts of an animation around kept frames (in-betweening, keyframes).
+    Edit(cli::render::EditArgs),
+    /// Stream a speech file through the real-time engine to OSC receivers.
+    Stream(cli::stream::StreamArgs),
+    /// Animate live from a capture device (ALSA, JACK) to OSC receivers.
+    Live(cli::stream::LiveArgs),
+    /// List audio input devices.
+    Devices,
+    /// Tie converted face and head models into a model bundle for --model.
+    Bundle(cli::bundle::BundleArgs),
+    /// Convert an official 3DiFACE checkpoint (model*.pt + args.yml) to safetensors + manifest.
+    Convert(cli::convert::ConvertArgs),
+}
 
 fn main() -> anyhow::Result<()> {
-    let _cli = Cli::parse();
-    Ok(())
+    match Cli::parse().command {
+        Command::Render(a) => cli::render::run_render(a),
+        Command::Edit(a) => cli::render::run_edit(a),
+        Command::Stream(a) => cli::stream::run_stream(a),
+        Command::Live(a) => cli::stream::run_live(a),
+        Command::Devices => cli::stream::run_devices(),
+        Command::Bundle(a) => cli::bundle::run(a),
+        Command::Convert(a) => cli::convert::run(a),
+    }
 }

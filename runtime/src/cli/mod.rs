@@ -1,0 +1,7 @@
+//! The `facecast` subcommands, one file each (shared model options in `model_args`).
+
+pub mod bundle;
+pub mod convert;
+pub mod model_args;
+pub mod render;
+pub mod stream;

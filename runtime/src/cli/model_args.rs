@@ -1,0 +1,103 @@
+//! Options shared by every command that runs the models.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use facecast_runtime::diffusion::{Sampling, StepSubset};
+use facecast_runtime::synth::{Holistic, SynthOptions};
+
+#[derive(Args, Debug, Clone)]
+pub struct ModelArgs {
+    /// Model bundle (`holistic.json`; see `facecast bundle`).
+    #[arg(long, short = 'm')]
+    pub model: Option<PathBuf>,
+    /// Random seed of the diffusion noise.
+    #[arg(long, default_value_t = 10)]
+    pub seed: u64,
+    /// Classifier-free guidance scale s (uncond + s·(cond − uncond)); below 1 = more diverse.
+    /// Default: the bundle's (0.5 for 3DiFACE).
+    #[arg(long)]
+    pub guidance: Option<f64>,
+    /// Diffusion steps: `full` (all T, as the authors), `N` (respaced to N steps), `ddimN`.
+    #[arg(long, default_value = "full")]
+    pub steps: String,
+    /// DDIM eta (with `--steps ddimN`): 0 = deterministic, 1 = as noisy as DDPM.
+    #[arg(long, default_value_t = 0.0)]
+    pub eta: f64,
+    /// Speaking style (identity class). Default: the bundle's.
+    #[arg(long)]
+    pub identity: Option<usize>,
+    /// Leave the head still (no head model).
+    #[arg(long)]
+    pub no_head: bool,
+}
+
+/// `full`, `50`, `ddim25`, `10,20,30`.
+pub fn parse_steps(spec: &str, eta: f64) -> Result<Sampling> {
+    let s = spec.trim();
+    if s.eq_ignore_ascii_case("full") {
+        return Ok(Sampling::Full);
+    }
+    if let Some(n) = s.strip_prefix("ddim") {
+        if n.parse::<usize>().map_or(true, |n| n == 0) {
+            bail!("--steps {spec}: expected ddimN with N ≥ 1");
+        }
+        return Ok(Sampling::Ddim {
+            steps: StepSubset::Spec(s.to_string()),
+            eta,
+        });
+    }
+    if s.split(',')
+        .all(|p| p.trim().parse::<usize>().is_ok_and(|n| n > 0))
+    {
+        return Ok(Sampling::Respaced {
+            steps: StepSubset::Spec(s.to_string()),
+        });
+    }
+    bail!("--steps {spec}: expected `full`, a step count such as `50`, or `ddim25`")
+}
+
+impl ModelArgs {
+    pub fn bundle_path(&self) -> Result<PathBuf> {
+        match &self.model {
+            Some(p) => Ok(p.clone()),
+            None => bail!(
+                "no model given: pass --model path/to/holistic.json (facecast has no embedded default model yet)"
+            ),
+        }
+    }
+
+    pub fn load(&self) -> Result<Holistic> {
+        let path = self.bundle_path()?;
+        let bundle = facecast_runtime::synth::Bundle::read(&path)?;
+        let opts = SynthOptions {
+            sampling: parse_steps(&self.steps, self.eta)?,
+            guidance: self.guidance.unwrap_or(bundle.guidance),
+            seed: self.seed,
+            identity: self.identity.unwrap_or(bundle.identity),
+            head: !self.no_head,
+        };
+        Holistic::load(&path, opts).with_context(|| format!("loading {}", path.display()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn steps_parse() {
+        assert_eq!(parse_steps("full", 0.0).unwrap(), Sampling::Full);
+        assert!(matches!(
+            parse_steps("50", 0.0).unwrap(),
+            Sampling::Respaced { .. }
+        ));
+        assert!(
+            matches!(parse_steps("ddim25", 0.5).unwrap(), Sampling::Ddim { eta, .. } if eta == 0.5)
+        );
+        for bad in ["", "fast", "ddim", "ddim0", "0", "1,x"] {
+            assert!(parse_steps(bad, 0.0).is_err(), "{bad}");
+        }
+    }
+}

@@ -1,0 +1,300 @@
+//! `facecast stream` (a file through the streaming engine), `facecast live` (a capture device) and
+//! `facecast devices`.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use facecast_protocol::osc::{OscConfig, Profile};
+use facecast_runtime::audio::live::{self, LiveOptions};
+use facecast_runtime::audio::{read_wav, to_mono, ChannelSelect};
+use facecast_runtime::engine::stream::{self, Pacing, Source, StreamOptions, StreamStats};
+use facecast_runtime::engine::{Preset, Scheduler, WindowModel, WindowPlan};
+use facecast_runtime::sink::{OscDestination, OscSender, Recorder};
+use facecast_runtime::synth::streaming::{FeatureOptions, StreamingSynth};
+
+use super::model_args::ModelArgs;
+
+#[derive(Args, Debug, Clone)]
+pub struct OutputArgs {
+    /// OSC destination `[PROFILE@]HOST:PORT`, e.g. `127.0.0.1:9000`, `vmc@127.0.0.1:39539`.
+    /// Repeat for several receivers. PROFILE defaults to --profile.
+    #[arg(long = "to", value_name = "DEST")]
+    pub to: Vec<String>,
+    /// OSC profile for destinations that do not name one: flame, arkit or vmc.
+    #[arg(long, default_value = "arkit")]
+    pub profile: String,
+    /// Character name in the OSC namespace (`/facecast/<character>/...`).
+    #[arg(long, default_value = "default")]
+    pub character: String,
+    /// Also record every frame (`.json` recording or `.csv`).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Write the run's statistics (latency, real-time factor, adaptations) as JSON at exit.
+    #[arg(long)]
+    pub stats: Option<PathBuf>,
+    /// Window preset: quality, balanced or low-latency.
+    #[arg(long, default_value = "balanced")]
+    pub preset: String,
+    /// Override the preset: context frames C (already sent, in-painted).
+    #[arg(long)]
+    pub context: Option<usize>,
+    /// Override the preset: new frames per window H.
+    #[arg(long)]
+    pub hop: Option<usize>,
+    /// Override the preset: lookahead frames L (generated, thrown away).
+    #[arg(long)]
+    pub lookahead: Option<usize>,
+    /// Never reduce steps or lengthen hops when falling behind real time.
+    #[arg(long)]
+    pub no_adapt: bool,
+    /// No status line.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct StreamArgs {
+    /// Speech (WAV).
+    pub audio: PathBuf,
+    /// Feed the file as fast as possible instead of at its real-time pace.
+    #[arg(long)]
+    pub fast: bool,
+    #[arg(long, default_value = "mix")]
+    pub channel: String,
+    #[command(flatten)]
+    pub out: OutputArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
+}
+
+#[derive(Args, Debug)]
+pub struct LiveArgs {
+    /// Audio host: alsa or jack (default: the system's default host).
+    #[arg(long)]
+    pub host: Option<String>,
+    /// Input device (id substring or exact name; see `facecast devices`).
+    #[arg(long)]
+    pub device: Option<String>,
+    /// Input channel: `mix` or a channel number from 0.
+    #[arg(long, default_value = "mix")]
+    pub channel: String,
+    /// Sample rate to request from the device.
+    #[arg(long)]
+    pub rate: Option<u32>,
+    /// Callback size in frames to request from the device.
+    #[arg(long)]
+    pub buffer: Option<u32>,
+    /// Stop after this many seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    #[command(flatten)]
+    pub out: OutputArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
+}
+
+fn parse_profile(s: &str) -> Result<Profile> {
+    match s.to_ascii_lowercase().as_str() {
+        "flame" => Ok(Profile::Flame),
+        "arkit" => Ok(Profile::Arkit),
+        "vmc" => Ok(Profile::Vmc),
+        _ => bail!("profile `{s}`: expected flame, arkit or vmc"),
+    }
+}
+
+fn destinations(o: &OutputArgs) -> Result<Vec<OscDestination>> {
+    let default = parse_profile(&o.profile)?;
+    o.to.iter()
+        .map(|d| {
+            let (profile, addr) = match d.split_once('@') {
+                Some((p, a)) => (parse_profile(p)?, a),
+                None => (default, d.as_str()),
+            };
+            let cfg = OscConfig::new(profile).with_character(&o.character);
+            Ok(OscDestination::new(addr, cfg)?)
+        })
+        .collect()
+}
+
+fn plan(o: &OutputArgs, multiple: usize) -> Result<WindowPlan> {
+    let preset: Preset = o.preset.parse()?;
+    let (c, h, l) = preset.frames();
+    Ok(WindowPlan::new(
+        o.context.unwrap_or(c),
+        o.hop.unwrap_or(h),
+        o.lookahead.unwrap_or(l),
+        multiple,
+    )?)
+}
+
+fn ctrl_c() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    // Without a handler Ctrl-C would kill the process and lose the recording and the stats.
+    let _ = ctrlc::set_handler(move || s.store(true, Ordering::Release));
+    stop
+}
+
+fn run_engine(
+    source: Source,
+    o: &OutputArgs,
+    m: &ModelArgs,
+    stop: &AtomicBool,
+) -> Result<StreamStats> {
+    let synth = m.load()?;
+    let model = StreamingSynth::new(synth, FeatureOptions::default())?;
+    let plan = plan(o, model.frame_multiple())?;
+    let layout = model.layout();
+    let mut sched = Scheduler::new(model, plan)?;
+    let dests = destinations(o)?;
+    let mut osc = if dests.is_empty() {
+        None
+    } else {
+        Some(OscSender::start(dests)?)
+    };
+    let mut rec = match &o.record {
+        Some(_) => Some(Recorder::for_layout((*layout).clone())?),
+        None => None,
+    };
+    if !o.quiet {
+        eprintln!(
+            "window {} frames (context {}, hop {}, lookahead {}); buffering {:.0} ms",
+            plan.window(),
+            plan.context,
+            plan.hop,
+            plan.lookahead,
+            plan.buffering_s() * 1e3
+        );
+    }
+    let opts = StreamOptions {
+        adapt: !o.no_adapt,
+        status_line: !o.quiet,
+        ..StreamOptions::default()
+    };
+    // Whatever happens, keep what was produced: the recording and the stats are written even
+    // when the stream stops with an error.
+    let result = stream::run(&mut sched, source, osc.as_mut(), rec.as_mut(), &opts, stop);
+    let mut stats = match result {
+        Ok(s) => s,
+        Err(e) => StreamStats {
+            frames: sched.emitted(),
+            stopped_by: Some(format!("error: {e}")),
+            ..StreamStats::default()
+        },
+    };
+    if let Some(o) = osc.take() {
+        stream::add_send_report(&mut stats, o.finish()?);
+    }
+    if let (Some(r), Some(p)) = (&rec, &o.record) {
+        r.save(p)
+            .with_context(|| format!("writing {}", p.display()))?;
+        eprintln!(
+            "recorded {} frames to {}",
+            r.recording().frames().len(),
+            p.display()
+        );
+    }
+    if let Some(p) = &o.stats {
+        std::fs::write(p, serde_json::to_string_pretty(&stats)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    if !o.quiet {
+        eprintln!(
+            "{} frames, {:.1} s of audio, real-time factor {:.3}, latency p50/p95/max {} ms{}",
+            stats.frames,
+            stats.audio_s,
+            stats.real_time_factor,
+            match (
+                stats.latency_ms_p50,
+                stats.latency_ms_p95,
+                stats.latency_ms_max
+            ) {
+                (Some(a), Some(b), Some(c)) => format!("{a:.0}/{b:.0}/{c:.0}"),
+                _ => "–".into(),
+            },
+            if stats.adaptations.is_empty() {
+                String::new()
+            } else {
+                format!(", {} adaptations", stats.adaptations.len())
+            }
+        );
+    }
+    if let Some(why) = &stats.stopped_by {
+        if why.starts_with("error") {
+            bail!("stream stopped: {why}");
+        }
+        eprintln!("stopped: {why}");
+    }
+    Ok(stats)
+}
+
+pub fn run_stream(a: StreamArgs) -> Result<()> {
+    let clip = read_wav(&a.audio)?;
+    let mono = to_mono(&clip, a.channel.parse::<ChannelSelect>()?)?;
+    let source = Source::File {
+        samples: mono,
+        rate: clip.sample_rate,
+        pacing: if a.fast {
+            Pacing::AsFastAsPossible
+        } else {
+            Pacing::RealTime
+        },
+    };
+    run_engine(source, &a.out, &a.model, &ctrl_c())?;
+    Ok(())
+}
+
+pub fn run_live(a: LiveArgs) -> Result<()> {
+    let input = live::open(&LiveOptions {
+        host: a.host.clone(),
+        device: a.device.clone(),
+        channels: a.channel.parse()?,
+        sample_rate: a.rate,
+        buffer_frames: a.buffer,
+        ring_seconds: 4.0,
+    })?;
+    if !a.out.quiet {
+        eprintln!(
+            "capturing {} at {} Hz, {} channel(s)",
+            input.device, input.sample_rate, input.device_channels
+        );
+    }
+    let stop = ctrl_c();
+    if let Some(d) = a.duration {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration must be a positive number of seconds");
+        }
+        let s = stop.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_secs_f64(d));
+            s.store(true, Ordering::Release);
+        });
+    }
+    run_engine(Source::Live(input), &a.out, &a.model, &stop)?;
+    Ok(())
+}
+
+pub fn run_devices() -> Result<()> {
+    let devices = live::list_input_devices();
+    if devices.is_empty() {
+        println!("no input devices found (is a sound card, PipeWire/PulseAudio or a JACK server running?)");
+    }
+    for d in devices {
+        println!(
+            "{}{:<6} {:<28} {}{}",
+            if d.is_default { "* " } else { "  " },
+            d.host,
+            d.id,
+            d.name,
+            match (d.default_rate, d.default_channels) {
+                (Some(r), Some(c)) => format!("  ({r} Hz, {c} ch)"),
+                _ => String::new(),
+            }
+        );
+    }
+    Ok(())
+}
