@@ -374,8 +374,12 @@ struct Unit {
 
 fn units(segments: &[Segment]) -> Vec<Unit> {
     let mut out = Vec::with_capacity(segments.len() + 8);
-    for s in segments {
-        let weight = if s.phoneme == Phoneme::SIL {
+    let last = segments.len().saturating_sub(1);
+    for (i, s) in segments.iter().enumerate() {
+        // Before the first and after the last word the face is at rest, however short the pause.
+        let weight = if s.phoneme == Phoneme::SIL && (i == 0 || i == last) {
+            1.0
+        } else if s.phoneme == Phoneme::SIL {
             // A pause pulls the mouth shut only as it gets long (0 at 40 ms, full at 200 ms).
             ((s.end - s.start - 0.04) / 0.16).clamp(0.05, 1.0)
         } else {
@@ -522,7 +526,8 @@ pub fn animate(segments: &[Segment], style: &Style, var: &Variation, frames: usi
 /// Closure of the lips at frame time `t` from the bilabial segments: 1 on frames inside a p/b/m,
 /// easing off within a few tens of milliseconds around it.
 fn closure(t: f64, bilabials: &[(f64, f64)], width_scale: f64) -> f64 {
-    let sigma = 0.03 * width_scale;
+    // Bounded, so that even lazy speech opens the lips on a short vowel between two closures.
+    let sigma = 0.022 * width_scale.clamp(0.7, 1.3);
     bilabials
         .iter()
         .map(|&(s, e)| {

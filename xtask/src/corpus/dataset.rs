@@ -471,7 +471,12 @@ fn make_clip(
     let mut stats = check_clip(&back, &segments)?;
     stats.clips = 1;
     stats.audio_s = duration;
-    stats.end_mismatch_max.insert(engine, mismatch.abs());
+    let key = if synth.echo_tail > 0.0 {
+        "espeak-ng (variants with echo)"
+    } else {
+        engine
+    };
+    stats.end_mismatch_max.insert(key, mismatch.abs());
     stats.voices.insert(plan.voice.id(), 1);
     stats.styles[plan.style] = 1;
 

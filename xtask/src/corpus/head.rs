@@ -205,14 +205,18 @@ pub fn animate(p: &Prosody, style: &Style, rng: &mut Rng) -> Head {
         axes[0][i] -= 0.4 * f0[i];
         axes[2][i] += 0.15 * f0[i];
     }
-    // Slow sway and random variation.
-    for axis in axes.iter_mut() {
+    // Slow sway and random variation: mostly yaw and roll, so that pitch stays dominated by the
+    // nods (the part of head motion that speech predicts).
+    for (axis, (sway, noise)) in axes
+        .iter_mut()
+        .zip([(0.15, 0.05), (0.45, 0.1), (0.35, 0.08)])
+    {
         let waves: Vec<(f64, f64, f64)> = (0..3)
             .map(|_| {
                 (
                     rng.range(0.08, 0.45),
                     rng.range(0.0, std::f64::consts::TAU),
-                    rng.range(0.2, 0.6),
+                    sway * rng.range(0.5, 1.5),
                 )
             })
             .collect();
@@ -221,7 +225,7 @@ pub fn animate(p: &Prosody, style: &Style, rng: &mut Rng) -> Head {
             for &(f, ph, a) in &waves {
                 *v += a * (std::f64::consts::TAU * f * t(i) + ph).sin();
             }
-            ou += -ou / (0.6 * FPS) + 0.12 * rng.normal();
+            ou += -ou / (0.6 * FPS) + noise * rng.normal();
             *v += ou;
         }
         lowpass(axis, 4.0);

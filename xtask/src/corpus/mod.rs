@@ -33,7 +33,7 @@ pub struct CorpusArgs {
     pub out: PathBuf,
     /// Number of sentences. Each is spoken once by a training voice; test sentences are also
     /// spoken by held-out voices.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 400)]
     pub sentences: usize,
     /// Augmented variants per training clip (0–4: noise at 36 dB and 24 dB below the speech,
     /// reverb, gain), chosen in rotation.
