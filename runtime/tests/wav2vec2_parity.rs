@@ -90,6 +90,13 @@ fn tiny_layer_stable_legacy_weight_norm_keys_match_hf() {
     hf_fixture("tiny_layer_stable_legacy", "tiny_layer_stable");
 }
 
+/// `pytorch_model.bin` (torch.save of the legacy-spelled state dict, made by
+/// scripts/fixtures/wav2vec2_fixtures.py --bin-only) through candle's PyTorch reader.
+#[test]
+fn tiny_group_pytorch_bin_matches_hf() {
+    hf_fixture("tiny_group_bin", "tiny_group");
+}
+
 fn face_fixture(tag: &str) {
     let cfg = Wav2Vec2Config::from_hf_json(data("face/w2v_tiny_config.json")).unwrap();
     let vb = VarBuilder::from_tensors(

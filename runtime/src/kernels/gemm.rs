@@ -139,7 +139,7 @@ pub fn sgemm(a: MatRef<'_>, b: MatRef<'_>, c: MatMut<'_>, accumulate: bool) {
     #[cfg(feature = "openblas")]
     let mut c = c;
     #[cfg(feature = "openblas")]
-    if blas::try_sgemm(&a, &b, &mut c, accumulate) {
+    if blas_enabled() && blas::try_sgemm(&a, &b, &mut c, accumulate) {
         return;
     }
     let threads = if (m * n * k) < 32 * 1024 {
@@ -147,6 +147,51 @@ pub fn sgemm(a: MatRef<'_>, b: MatRef<'_>, c: MatMut<'_>, accumulate: bool) {
     } else {
         rayon_threads()
     };
+    gemm_crate(a, b, c, accumulate, threads);
+}
+
+/// Like [`sgemm`] but on the calling thread only (the `gemm` crate, no BLAS): for
+/// multiplies that are themselves run in parallel (attention heads, conv groups).
+pub fn sgemm_serial(a: MatRef<'_>, b: MatRef<'_>, c: MatMut<'_>, accumulate: bool) {
+    assert_eq!(a.cols, b.rows, "sgemm: inner dimensions differ");
+    assert_eq!(a.rows, c.rows, "sgemm: output rows differ");
+    assert_eq!(b.cols, c.cols, "sgemm: output columns differ");
+    if a.rows == 0 || b.cols == 0 || a.cols == 0 {
+        return sgemm(a, b, c, accumulate);
+    }
+    assert!(
+        a.last_index() < a.data.len(),
+        "sgemm: lhs view out of bounds"
+    );
+    assert!(
+        b.last_index() < b.data.len(),
+        "sgemm: rhs view out of bounds"
+    );
+    assert!(c.rs >= c.cols || c.rows == 1, "sgemm: output rows overlap");
+    assert!(
+        c.offset + (c.rows - 1) * c.rs + c.cols <= c.data.len(),
+        "sgemm: output view out of bounds"
+    );
+    gemm_crate(a, b, c, accumulate, 1);
+}
+
+#[cfg(feature = "openblas")]
+static BLAS_ON: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(true);
+
+/// Turns the OpenBLAS path off or on at run time (benchmarks compare both in one run).
+#[cfg(feature = "openblas")]
+pub fn set_blas_enabled(on: bool) {
+    BLAS_ON.store(on, std::sync::atomic::Ordering::Relaxed);
+}
+
+#[cfg(feature = "openblas")]
+fn blas_enabled() -> bool {
+    BLAS_ON.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// The `gemm` crate path; bounds were checked by the callers.
+fn gemm_crate(a: MatRef<'_>, b: MatRef<'_>, c: MatMut<'_>, accumulate: bool, threads: usize) {
+    let (m, n, k) = (a.rows, b.cols, a.cols);
     let par = if threads > 1 {
         gemm::Parallelism::Rayon(threads)
     } else {

@@ -10,4 +10,7 @@ pub mod act;
 pub mod gemm;
 pub mod norm;
 
-pub use gemm::{sgemm, MatMut, MatRef};
+pub use gemm::{sgemm, sgemm_serial, MatMut, MatRef};
+
+#[cfg(feature = "openblas")]
+pub use gemm::set_blas_enabled;

@@ -5,6 +5,7 @@
 //! view with row stride `s·C` (overlapping when k > s). The weight is permuted once to
 //! `[out, k, in]` to match.
 
+use super::encoder::Timer;
 use super::{Loader, Norm, Wav2Vec2Config};
 use crate::kernels::act::Activation;
 use crate::kernels::norm::{channel_mean_rstd, layer_norm_rows, normalize_columns};
@@ -148,10 +149,20 @@ impl FeatureEncoder {
     /// The rest of the CNN from the raw first-conv output. For group-norm models the
     /// per-channel statistics are `gn_stats` (`(mean, rstd)`, e.g. running ones from a
     /// stream) or, with `None`, those of `c0` itself (the offline definition).
-    pub fn finish(&self, mut x: Vec<f32>, gn_stats: Option<(&[f32], &[f32])>) -> Vec<f32> {
+    pub fn finish(&self, x: Vec<f32>, gn_stats: Option<(&[f32], &[f32])>) -> Vec<f32> {
+        self.finish_timed(x, gn_stats, &mut Timer::off())
+    }
+
+    pub fn finish_timed(
+        &self,
+        mut x: Vec<f32>,
+        gn_stats: Option<(&[f32], &[f32])>,
+        tm: &mut Timer,
+    ) -> Vec<f32> {
         for (i, l) in self.layers.iter().enumerate() {
             if i > 0 {
                 x = l.conv(&x);
+                tm.lap("cnn.conv1..");
             }
             match &l.norm {
                 ConvNorm::None => {}
@@ -168,7 +179,9 @@ impl FeatureEncoder {
                     normalize_columns(&mut x, m, r, &n.w, &n.b);
                 }
             }
+            tm.lap(if i == 0 { "cnn.norm0" } else { "cnn.norm" });
             self.act.apply(&mut x);
+            tm.lap(if i == 0 { "cnn.act0" } else { "cnn.act1.." });
         }
         x
     }

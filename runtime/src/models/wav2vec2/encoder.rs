@@ -4,8 +4,44 @@
 use super::{Linear, Loader, Norm, Wav2Vec2Config};
 use crate::kernels::act::Activation;
 use crate::kernels::norm::{add_assign, add_bias_rows, layer_norm_rows, softmax_rows};
-use crate::kernels::{sgemm, MatMut, MatRef};
+use crate::kernels::{sgemm, sgemm_serial, MatMut, MatRef};
 use crate::{Error, Result};
+use rayon::prelude::*;
+
+/// Accumulates wall time per named stage (diagnostics; a no-op when off).
+pub(crate) struct Timer {
+    on: bool,
+    last: std::time::Instant,
+    pub stages: Vec<(&'static str, std::time::Duration)>,
+}
+
+impl Timer {
+    pub fn off() -> Self {
+        Self {
+            on: false,
+            last: std::time::Instant::now(),
+            stages: Vec::new(),
+        }
+    }
+    pub fn on() -> Self {
+        Self {
+            on: true,
+            ..Self::off()
+        }
+    }
+    pub fn lap(&mut self, name: &'static str) {
+        if !self.on {
+            return;
+        }
+        let now = std::time::Instant::now();
+        let d = now - self.last;
+        self.last = now;
+        match self.stages.iter_mut().find(|(n, _)| *n == name) {
+            Some(s) => s.1 += d,
+            None => self.stages.push((name, d)),
+        }
+    }
+}
 
 /// `y[T, out] = x[T, in]·Wᵀ + b`.
 pub(crate) fn linear(l: &Linear, x: &[f32], t: usize) -> Vec<f32> {
@@ -99,17 +135,32 @@ impl PosConv {
         let cg = c / self.groups;
         let pad = self.k / 2;
         let tp = t + 2 * pad;
+        // One group per task: each multiply is small (M = T, N = C/G), so threading
+        // inside it does not pay, threading across groups does.
+        let per_group: Vec<Vec<f32>> = self
+            .w
+            .par_iter()
+            .enumerate()
+            .map(|(gi, w)| {
+                // Group-major padded copy: the im2col rows are then overlapping spans.
+                let mut hg = vec![0f32; tp * cg];
+                for r in 0..t {
+                    hg[(pad + r) * cg..(pad + r + 1) * cg]
+                        .copy_from_slice(&h[r * c + gi * cg..r * c + (gi + 1) * cg]);
+                }
+                let mut o = vec![0f32; t * cg];
+                let a = MatRef::strided(&hg, 0, t, self.k * cg, cg, 1);
+                let b = MatRef::new(w, cg, self.k * cg).t();
+                sgemm_serial(a, b, MatMut::new(&mut o, t, cg), false);
+                o
+            })
+            .collect();
         let mut out = vec![0f32; t * c];
-        let mut hg = vec![0f32; tp * cg];
-        for (gi, w) in self.w.iter().enumerate() {
-            // Group-major padded copy: then the im2col rows are overlapping contiguous spans.
+        for (gi, o) in per_group.iter().enumerate() {
             for r in 0..t {
-                hg[(pad + r) * cg..(pad + r + 1) * cg]
-                    .copy_from_slice(&h[r * c + gi * cg..r * c + (gi + 1) * cg]);
+                out[r * c + gi * cg..r * c + (gi + 1) * cg]
+                    .copy_from_slice(&o[r * cg..(r + 1) * cg]);
             }
-            let a = MatRef::strided(&hg, 0, t, self.k * cg, cg, 1);
-            let b = MatRef::new(w, cg, self.k * cg).t();
-            sgemm(a, b, MatMut::strided(&mut out, gi * cg, t, cg, c), false);
         }
         add_bias_rows(&mut out, &self.b);
         act.apply(&mut out);
@@ -210,13 +261,19 @@ impl Encoder {
 
     /// Projection + encoder on `t` CNN frames `[t, conv_dim[-1]]`.
     pub fn forward(&self, feats: &[f32], t: usize) -> EncoderOut {
+        self.forward_timed(feats, t, &mut Timer::off())
+    }
+
+    pub fn forward_timed(&self, feats: &[f32], t: usize, tm: &mut Timer) -> EncoderOut {
         let c = self.hidden;
         let mut ef = feats.to_vec();
         layer_norm_rows(&mut ef, &self.fp_ln.w, &self.fp_ln.b, self.eps);
         let projected = linear(&self.proj, &ef, t);
+        tm.lap("feature_projection");
         let mut h = projected.clone();
         let pos = self.pos.forward(&h, t, c, self.act);
         add_assign(&mut h, &pos);
+        tm.lap("pos_conv");
         if !self.stable {
             layer_norm_rows(&mut h, &self.ln.w, &self.ln.b, self.eps);
         }
@@ -226,20 +283,21 @@ impl Encoder {
             if self.stable {
                 let mut x = h.clone();
                 layer_norm_rows(&mut x, &l.ln1.w, &l.ln1.b, self.eps);
-                let a = self.attention(l, &x, t);
+                let a = self.attention(l, &x, t, tm);
                 add_assign(&mut h, &a);
                 let mut x = h.clone();
                 layer_norm_rows(&mut x, &l.ln2.w, &l.ln2.b, self.eps);
                 let f = self.ffn(l, &x, t);
                 add_assign(&mut h, &f);
             } else {
-                let a = self.attention(l, &h, t);
+                let a = self.attention(l, &h, t, tm);
                 add_assign(&mut h, &a);
                 layer_norm_rows(&mut h, &l.ln1.w, &l.ln1.b, self.eps);
                 let f = self.ffn(l, &h, t);
                 add_assign(&mut h, &f);
                 layer_norm_rows(&mut h, &l.ln2.w, &l.ln2.b, self.eps);
             }
+            tm.lap("layers.ffn+norms");
             hidden_states.push(h.clone());
         }
         if self.stable {
@@ -261,25 +319,35 @@ impl Encoder {
     }
 
     /// Unmasked multi-head self-attention with output projection.
-    fn attention(&self, l: &Layer, x: &[f32], t: usize) -> Vec<f32> {
+    fn attention(&self, l: &Layer, x: &[f32], t: usize, tm: &mut Timer) -> Vec<f32> {
         let c = self.hidden;
         let hd = c / self.heads;
         let qkv = linear(&l.qkv, x, t);
+        tm.lap("layers.qkv");
+        // Heads in parallel; each writes its own [T, head_dim] block.
+        let heads: Vec<Vec<f32>> = (0..self.heads)
+            .into_par_iter()
+            .map(|h| {
+                let q = MatRef::strided(&qkv, h * hd, t, hd, 3 * c, 1);
+                let k = MatRef::strided(&qkv, c + h * hd, t, hd, 3 * c, 1);
+                let v = MatRef::strided(&qkv, 2 * c + h * hd, t, hd, 3 * c, 1);
+                let mut s = vec![0f32; t * t];
+                sgemm_serial(q, k.t(), MatMut::new(&mut s, t, t), false);
+                softmax_rows(&mut s, t);
+                let mut o = vec![0f32; t * hd];
+                sgemm_serial(MatRef::new(&s, t, t), v, MatMut::new(&mut o, t, hd), false);
+                o
+            })
+            .collect();
         let mut ctx = vec![0f32; t * c];
-        let mut s = vec![0f32; t * t];
-        for h in 0..self.heads {
-            let q = MatRef::strided(&qkv, h * hd, t, hd, 3 * c, 1);
-            let k = MatRef::strided(&qkv, c + h * hd, t, hd, 3 * c, 1);
-            let v = MatRef::strided(&qkv, 2 * c + h * hd, t, hd, 3 * c, 1);
-            sgemm(q, k.t(), MatMut::new(&mut s, t, t), false);
-            softmax_rows(&mut s, t);
-            sgemm(
-                MatRef::new(&s, t, t),
-                v,
-                MatMut::strided(&mut ctx, h * hd, t, hd, c),
-                false,
-            );
+        for (h, o) in heads.iter().enumerate() {
+            for r in 0..t {
+                ctx[r * c + h * hd..r * c + (h + 1) * hd].copy_from_slice(&o[r * hd..(r + 1) * hd]);
+            }
         }
-        linear(&l.out, &ctx, t)
+        tm.lap("layers.attention_core");
+        let o = linear(&l.out, &ctx, t);
+        tm.lap("layers.out_proj");
+        o
     }
 }

@@ -21,7 +21,10 @@
 
 mod cnn;
 mod encoder;
-mod stream;
+mod random;
+pub mod stream;
+
+pub use random::random_checkpoint;
 
 pub use stream::{
     resample_fixed_positions, FrameRate, StreamConfig, StreamStep, StreamWindow, Wav2Vec2Stream,
@@ -490,6 +493,24 @@ impl Wav2Vec2Model {
             per.push((f.clone(), None, self.enc.forward(&f, t)));
         }
         self.assemble(per, t)
+    }
+
+    /// Wall time of every stage of one 50 Hz forward over `audio` (one utterance), for
+    /// benchmarks and profiling.
+    pub fn stage_timings(&self, audio: &[f32]) -> Result<Vec<(&'static str, std::time::Duration)>> {
+        check_finite(audio, "audio")?;
+        if self.cfg.num_frames(audio.len()) == 0 {
+            return Err(Error::InvalidInput(
+                "audio shorter than one CNN frame".into(),
+            ));
+        }
+        let mut tm = encoder::Timer::on();
+        let x = self.cnn.conv0_raw(audio);
+        tm.lap("cnn.conv0");
+        let x = self.cnn.finish_timed(x, None, &mut tm);
+        let t = x.len() / self.cnn_dim();
+        self.enc.forward_timed(&x, t, &mut tm);
+        Ok(tm.stages)
     }
 
     fn run(&self, audio: &Tensor, frame_num: Option<usize>) -> Result<Wav2Vec2Output> {
