@@ -119,8 +119,10 @@ fn oscdump_reads_every_profile() {
             }
         }
     });
+    // Unconnected on purpose: a probe sent before oscdump binds draws an ICMP "port
+    // unreachable", which a connected socket would report on the next send.
     let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-    sock.connect(("127.0.0.1", port)).unwrap();
+    let dest = ("127.0.0.1", port);
     let probe = rosc::encoder::encode(&OscPacket::Message(OscMessage {
         addr: "/probe".into(),
         args: vec![],
@@ -130,7 +132,7 @@ fn oscdump_reads_every_profile() {
     let deadline = Instant::now() + Duration::from_secs(10);
     let mut ready = false;
     while Instant::now() < deadline && !ready {
-        sock.send(&probe).unwrap();
+        let _ = sock.send_to(&probe, dest);
         while let Ok(line) = rx.recv_timeout(Duration::from_millis(100)) {
             ready |= line.contains("/probe");
         }
@@ -140,7 +142,7 @@ fn oscdump_reads_every_profile() {
     let mut failures = Vec::new();
     for case in cases() {
         for d in &case.datagrams {
-            sock.send(d).unwrap();
+            sock.send_to(d, dest).unwrap();
             // Pace the sends so oscdump's socket buffer never overflows.
             std::thread::sleep(Duration::from_millis(2));
         }
