@@ -4,6 +4,15 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# The live-capture test needs a JACK server; the dummy backend needs no sound card.
+export JACK_NO_START_SERVER=1
+if ! jack_lsp >/dev/null 2>&1; then
+  jackd --no-realtime -d dummy -r 48000 -p 512 -C 2 -P 2 >"${TMPDIR:-/tmp}/facecast-jackd.log" 2>&1 &
+  JACKD_PID=$!
+  trap 'kill $JACKD_PID 2>/dev/null; wait $JACKD_PID 2>/dev/null' EXIT
+  jack_wait -w -t 10 >/dev/null
+fi
+
 cargo fmt --all --check
 cargo clippy --workspace --all-targets --release --locked -- -D warnings
 cargo test --workspace --release --locked

@@ -1,0 +1,134 @@
+//! The live path without a sound card: a JACK server with the dummy backend (started by
+//! scripts/test.sh), a JACK client in this test playing speech into `facecast live`'s input, and
+//! the frames received over OSC.
+
+mod common;
+
+use std::net::UdpSocket;
+use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use common::model_dir;
+use facecast_protocol::osc::{Decoder, OscConfig};
+use facecast_protocol::Recording;
+
+#[test]
+fn live_jack_input_streams_frames_over_osc() {
+    let (client, _) =
+        jack::Client::new("facecast_test_player", jack::ClientOptions::NO_START_SERVER)
+            .expect("no JACK server: start one (scripts/test.sh starts `jackd -d dummy`)");
+    let rate = client.sample_rate() as u32;
+    let (bundle, wav) = model_dir("jack");
+    let dir = bundle.parent().unwrap().to_path_buf();
+
+    // The speech, at the server's rate, played once into facecast's input.
+    let clip = facecast_runtime::audio::read_wav(&wav).unwrap();
+    let mono = facecast_runtime::audio::to_mono(&clip, Default::default()).unwrap();
+    let speech =
+        Arc::new(facecast_runtime::audio::resample_offline(&mono, clip.sample_rate, rate).unwrap());
+    let played = Arc::new(AtomicUsize::new(0));
+    let mut out = client
+        .register_port("out", jack::AudioOut::default())
+        .unwrap();
+    let (sp, pl) = (speech.clone(), played.clone());
+    let process = jack::contrib::ClosureProcessHandler::new(
+        move |_: &jack::Client, ps: &jack::ProcessScope| {
+            let buf = out.as_mut_slice(ps);
+            let at = pl.load(Ordering::Relaxed);
+            for (i, v) in buf.iter_mut().enumerate() {
+                *v = sp.get(at + i).copied().unwrap_or(0.0);
+            }
+            pl.store(at + buf.len(), Ordering::Relaxed);
+            jack::Control::Continue
+        },
+    );
+
+    let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    rx.set_read_timeout(Some(Duration::from_secs(4))).unwrap();
+    let port = rx.local_addr().unwrap().port();
+    let receiver = std::thread::spawn(move || {
+        let mut dec = Decoder::new(OscConfig::flame().decoder()).unwrap();
+        let mut buf = vec![0u8; 65_536];
+        let mut got = vec![];
+        while let Ok(n) = rx.recv(&mut buf) {
+            if let Ok(Some(f)) = dec.push(&buf[..n]) {
+                got.push(f.frame);
+            }
+        }
+        got
+    });
+    let rec = dir.join("live.json");
+    let stats = dir.join("live-stats.json");
+    let child = Command::new(env!("CARGO_BIN_EXE_facecast"))
+        .args(["live", "--host", "jack", "--duration", "4", "--quiet"])
+        .args(["--to", &format!("flame@127.0.0.1:{port}")])
+        .args(["--model", bundle.to_str().unwrap()])
+        .args([
+            "--record",
+            rec.to_str().unwrap(),
+            "--stats",
+            stats.to_str().unwrap(),
+        ])
+        .env("JACK_NO_START_SERVER", "1")
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id();
+
+    // Wait for facecast's input port, then start playing into it.
+    let active = client.activate_async((), process).unwrap();
+    let t0 = Instant::now();
+    let port_name = loop {
+        let ports = active.as_client().ports(
+            Some(&format!("cpal_client_{pid}")),
+            None,
+            jack::PortFlags::IS_INPUT,
+        );
+        if let Some(p) = ports.into_iter().next() {
+            break p;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "facecast never opened a JACK input"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    played.store(0, Ordering::Relaxed);
+    active
+        .as_client()
+        .connect_ports_by_name("facecast_test_player:out", &port_name)
+        .unwrap();
+
+    let output = child.wait_with_output().unwrap();
+    assert!(
+        output.status.success(),
+        "facecast live failed:\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    drop(active);
+    let got = receiver.join().unwrap();
+    let recorded = Recording::load(&rec).unwrap();
+    let st: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    // About 4 s at 30 fps (the stream starts when the device does, so allow slack).
+    let n = recorded.frames().len();
+    assert!(
+        (90..=130).contains(&n),
+        "{n} frames for a 4 s run; stats {st}"
+    );
+    assert_eq!(got.len(), n, "every recorded frame arrived over OSC");
+    for (i, f) in got.iter().enumerate() {
+        assert_eq!(f.index(), i as u64);
+        assert_eq!(f.values(), recorded.frames()[i].values());
+    }
+    assert!(
+        st["latency_ms_p50"].as_f64().is_some(),
+        "no latency measured: {st}"
+    );
+    assert!(
+        played.load(Ordering::Relaxed) >= speech.len(),
+        "the speech was not played"
+    );
+}
