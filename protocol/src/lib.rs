@@ -4,12 +4,14 @@
 //! - [`Layout`] / [`Group`]: which channel groups a frame carries (data, serde).
 //! - [`Frame`]: one instant of motion, stored flat.
 //! - [`recording::Recording`]: header + frames, JSON and CSV, bit-exact round trips.
-//! - [`osc`]: the `flame`, `arkit` and `vmc` OSC profiles, encode and decode.
+//! - [`osc`]: the `flame`, `arkit` and `vmc` OSC profiles, encode and decode (wire format in
+//!   PROTOCOL.md at the repository root).
 
 pub mod arkit;
 pub mod error;
 pub mod frame;
 pub mod layout;
+pub mod osc;
 pub mod recording;
 
 pub use arkit::{arkit_index, arkit_pascal_name, ARKIT_COUNT, ARKIT_NAMES};
@@ -17,4 +19,3 @@ pub use error::{Error, Result};
 pub use frame::{frame_time, Frame, FPS};
 pub use layout::{Group, GroupKind, Layout};
 pub use recording::{ModelIdentity, Recording, RecordingHeader};
-pub mod osc;
