@@ -24,6 +24,8 @@ enum Command {
     Live(cli::stream::LiveArgs),
     /// List audio input devices.
     Devices,
+    /// Draw an animation's channels over time (PNG), chunk boundaries marked.
+    Plot(cli::plot::PlotArgs),
     /// Tie converted face and head models into a model bundle for --model.
     Bundle(cli::bundle::BundleArgs),
     /// Convert an official 3DiFACE checkpoint (model*.pt + args.yml) to safetensors + manifest.
@@ -38,6 +40,7 @@ fn main() -> anyhow::Result<()> {
         Command::Live(a) => cli::stream::run_live(a),
         Command::Devices => cli::stream::run_devices(),
         Command::Bundle(a) => cli::bundle::run(a),
+        Command::Plot(a) => cli::plot::run(a),
         Command::Convert(a) => cli::convert::run(a),
     }
 }

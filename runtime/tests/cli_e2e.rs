@@ -115,6 +115,27 @@ fn stream_sends_every_frame_over_osc() {
             "frame {i} differs from the recording"
         );
     }
+    // The recording marks where each window's new frames begin; `plot` draws them and
+    // reports the seam figure.
+    let starts = recorded.header().metadata["chunk_starts"]
+        .as_array()
+        .unwrap()
+        .clone();
+    assert_eq!(starts[0], 0);
+    assert!(starts.len() > 5, "{starts:?}");
+    let png = dir.join("curves.png");
+    let out = facecast(&[
+        "plot",
+        rec.to_str().unwrap(),
+        "-o",
+        png.to_str().unwrap(),
+        "--channels",
+        "vertices.0.x,neck.y",
+    ]);
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(said.contains("seam ratio"), "{said}");
+    let img = std::fs::read(&png).unwrap();
+    assert_eq!(&img[1..4], b"PNG");
     let st: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
     assert_eq!(st["frames"], 66);

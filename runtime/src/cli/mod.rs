@@ -3,5 +3,6 @@
 pub mod bundle;
 pub mod convert;
 pub mod model_args;
+pub mod plot;
 pub mod render;
 pub mod stream;

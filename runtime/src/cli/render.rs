@@ -6,7 +6,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use facecast_protocol::{Frame, ModelIdentity, Recording, RecordingHeader};
 use facecast_runtime::audio::{load_for_model, ChannelSelect};
-use facecast_runtime::synth::render::{render, Keep, Part, RenderOptions};
+use facecast_runtime::synth::render::{render, window_starts, Keep, Part, RenderOptions};
 use facecast_runtime::synth::Holistic;
 
 use super::model_args::ModelArgs;
@@ -77,6 +77,14 @@ fn to_recording(
     model: &Path,
     audio: &Path,
 ) -> Result<Recording> {
+    let frames = values.len() / synth.layout().len().max(1);
+    let (_, overlap, starts) =
+        window_starts(frames, synth.frame_multiple(), RenderOptions::default());
+    let chunk_starts: Vec<usize> = starts
+        .iter()
+        .enumerate()
+        .map(|(k, &s)| if k == 0 { s } else { s + overlap })
+        .collect();
     let layout = synth.layout();
     let mut header = RecordingHeader::new((*layout).clone(), facecast_protocol::FPS);
     header.sample_rate = Some(facecast_runtime::audio::MODEL_SAMPLE_RATE);
@@ -85,6 +93,9 @@ fn to_recording(
     header
         .metadata
         .insert("audio".into(), audio.display().to_string().into());
+    header
+        .metadata
+        .insert("chunk_starts".into(), serde_json::json!(chunk_starts));
     let mut rec = Recording::new(header)?;
     for (i, row) in values.chunks(layout.len()).enumerate() {
         rec.push(Frame::new(

@@ -189,7 +189,7 @@ fn run_engine(
     if let Some(o) = osc.take() {
         stream::add_send_report(&mut stats, o.finish()?);
     }
-    if let (Some(r), Some(p)) = (&rec, &o.record) {
+    if let (Some(r), Some(p)) = (rec.as_mut(), &o.record) {
         r.save(p)
             .with_context(|| format!("writing {}", p.display()))?;
         eprintln!(

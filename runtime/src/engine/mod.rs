@@ -1,5 +1,6 @@
 //! The streaming engine: chunk scheduling over sliding windows with the context in-painted.
 
+pub mod metrics;
 pub mod plan;
 pub mod scheduler;
 pub mod stream;

@@ -153,11 +153,15 @@ pub fn run<M: WindowModel>(
         if let Some(ready) = c.audio_ready {
             lags.push(ready.elapsed().as_secs_f64());
         }
-        if c.window_index != window_of_last {
+        let new_chunk = c.window_index != window_of_last;
+        if new_chunk {
             window_of_last = c.window_index;
             windows += 1;
         }
         if let Some(r) = recorder.as_deref_mut() {
+            if new_chunk {
+                r.mark_chunk_start(c.frame.index());
+            }
             if let Err(e) = r.push(c.frame.clone()) {
                 errors.get_or_insert(e);
             }

@@ -8,12 +8,15 @@ use crate::{Error, Result};
 
 pub struct Recorder {
     recording: Recording,
+    /// First frame of every chunk (window) the engine committed, for plots and the seam figure.
+    chunk_starts: Vec<u64>,
 }
 
 impl Recorder {
     pub fn new(header: RecordingHeader) -> Result<Self> {
         Ok(Self {
             recording: Recording::new(header).map_err(|e| Error::InvalidInput(e.to_string()))?,
+            chunk_starts: Vec::new(),
         })
     }
 
@@ -28,6 +31,15 @@ impl Recorder {
             .map_err(|e| Error::InvalidInput(e.to_string()))
     }
 
+    /// Notes that a new chunk starts at `frame`; saved as the metadata `chunk_starts`.
+    pub fn mark_chunk_start(&mut self, frame: u64) {
+        self.chunk_starts.push(frame);
+    }
+
+    pub fn chunk_starts(&self) -> &[u64] {
+        &self.chunk_starts
+    }
+
     pub fn recording(&self) -> &Recording {
         &self.recording
     }
@@ -36,8 +48,13 @@ impl Recorder {
         self.recording
     }
 
-    /// Writes JSON, or CSV when the path ends in `.csv`.
-    pub fn save(&self, path: &Path) -> Result<()> {
+    /// Writes JSON (with the chunk starts in the metadata), or CSV when the path ends in `.csv`.
+    pub fn save(&mut self, path: &Path) -> Result<()> {
+        if !self.chunk_starts.is_empty() {
+            self.recording
+                .metadata_mut()
+                .insert("chunk_starts".into(), serde_json::json!(self.chunk_starts));
+        }
         let io = |m: String| Error::File {
             path: path.to_path_buf(),
             message: m,

@@ -66,26 +66,11 @@ pub fn render(
     }
     // Normalise over the whole clip once (the authors' processor), then cut windows from it.
     let x = normalize_audio(audio16k)?;
-    let window = (opts.max_window / m).max(1) * m;
-    let padded_total = total.div_ceil(m) * m;
-    let single = padded_total <= window;
-    let (w, overlap) = if single {
-        (padded_total, 0)
-    } else {
-        let ov = opts.overlap.min(window / 2);
-        (window, ov)
-    };
-    let hop = w - overlap;
-    let windows = if single {
-        1
-    } else {
-        (total - overlap).div_ceil(hop)
-    };
+    let (w, overlap, starts) = window_starts(total, m, opts);
+    let windows = starts.len();
 
     let mut out = vec![0f32; total * ch];
-    let mut done_windows = 0;
-    let mut start = 0usize;
-    loop {
+    for (k, &start) in starts.iter().enumerate() {
         let a = sample_of_frame(start as u64) as usize;
         let b = sample_of_frame((start + w) as u64) as usize;
         let mut seg = x[a.min(x.len())..b.min(x.len())].to_vec();
@@ -103,7 +88,7 @@ pub fn render(
                     head_known[j] = keep.head[f];
                 }
             }
-            if j < overlap && start > 0 {
+            if j < overlap && k > 0 {
                 // The overlap with the previous window: keep what was already rendered.
                 reference[j * ch..(j + 1) * ch].copy_from_slice(&out[f * ch..(f + 1) * ch]);
                 face_known[j] = true;
@@ -113,18 +98,58 @@ pub fn render(
         let seed = synth
             .options()
             .seed
-            .wrapping_add((done_windows as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            .wrapping_add((k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let v = synth.sample_window(&feat, &reference, &face_known, &head_known, seed, None)?;
         let upto = (start + w).min(total);
         out[start * ch..upto * ch].copy_from_slice(&v[..(upto - start) * ch]);
-        done_windows += 1;
         if let Some(p) = progress.as_deref_mut() {
-            p(done_windows, windows);
+            p(k + 1, windows);
         }
-        if upto >= total {
-            break;
-        }
-        start += hop;
     }
     Ok(out)
+}
+
+/// The window geometry [`render`] uses for `total` frames: (window length, overlap, first frame of
+/// every window). New frames of window k > 0 start at `starts[k] + overlap` (the chunk boundary).
+pub fn window_starts(
+    total: usize,
+    multiple: usize,
+    opts: RenderOptions,
+) -> (usize, usize, Vec<usize>) {
+    let m = multiple.max(1);
+    let window = (opts.max_window / m).max(1) * m;
+    let padded_total = total.div_ceil(m) * m;
+    if padded_total <= window {
+        return (padded_total, 0, vec![0]);
+    }
+    let overlap = opts.overlap.min(window / 2);
+    let hop = window - overlap;
+    let mut starts = vec![0];
+    while starts.last().copied().unwrap_or(0) + window < total {
+        let next = starts.last().copied().unwrap_or(0) + hop;
+        starts.push(next);
+    }
+    (window, overlap, starts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn windows_cover_the_clip() {
+        let o = RenderOptions {
+            max_window: 32,
+            overlap: 8,
+        };
+        assert_eq!(window_starts(20, 4, o), (20, 0, vec![0]));
+        assert_eq!(window_starts(21, 4, o), (24, 0, vec![0]));
+        let (w, ov, s) = window_starts(66, 8, o);
+        assert_eq!((w, ov), (32, 8));
+        assert_eq!(s, vec![0, 24, 48]);
+        for total in [33usize, 100, 1000] {
+            let (w, _, s) = window_starts(total, 8, o);
+            assert!(s.last().unwrap() + w >= total);
+        }
+    }
 }
