@@ -33,6 +33,14 @@ pub struct ModelArgs {
     pub no_head: bool,
 }
 
+/// The default model shipped in the repository.
+pub fn default_model() -> PathBuf {
+    PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../models/default/holistic.json"
+    ))
+}
+
 /// `full`, `50`, `ddim25`, `10,20,30`.
 pub fn parse_steps(spec: &str, eta: f64) -> Result<Sampling> {
     let s = spec.trim();
@@ -59,13 +67,19 @@ pub fn parse_steps(spec: &str, eta: f64) -> Result<Sampling> {
 }
 
 impl ModelArgs {
+    /// `--model`, else the default model of this source tree (`models/default/holistic.json`).
     pub fn bundle_path(&self) -> Result<PathBuf> {
-        match &self.model {
-            Some(p) => Ok(p.clone()),
-            None => bail!(
-                "no model given: pass --model path/to/holistic.json (facecast has no embedded default model yet)"
-            ),
+        if let Some(p) = &self.model {
+            return Ok(p.clone());
         }
+        let default = default_model();
+        if default.exists() {
+            return Ok(default);
+        }
+        bail!(
+            "no model given and no default model at {}: pass --model path/to/holistic.json",
+            default.display()
+        )
     }
 
     pub fn load(&self) -> Result<Holistic> {
