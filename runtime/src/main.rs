@@ -28,8 +28,12 @@ enum Command {
     Plot(cli::plot::PlotArgs),
     /// Tie converted face and head models into a model bundle for --model.
     Bundle(cli::bundle::BundleArgs),
+    /// Listen for a facecast OSC stream and print the decoded frames (flame, arkit or vmc).
+    Monitor(cli::monitor::MonitorArgs),
     /// Convert an official 3DiFACE checkpoint (model*.pt + args.yml) to safetensors + manifest.
     Convert(cli::convert::ConvertArgs),
+    /// Pre-train the small Wav2Vec2 audio encoder on a dataset with phoneme timings.
+    TrainEncoder(cli::train_encoder::TrainEncoderArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -42,5 +46,7 @@ fn main() -> anyhow::Result<()> {
         Command::Bundle(a) => cli::bundle::run(a),
         Command::Plot(a) => cli::plot::run(a),
         Command::Convert(a) => cli::convert::run(a),
+        Command::TrainEncoder(a) => cli::train_encoder::run(a),
+        Command::Monitor(a) => cli::monitor::run(a),
     }
 }

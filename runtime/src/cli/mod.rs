@@ -4,5 +4,7 @@ pub mod bundle;
 pub mod convert;
 pub mod model_args;
 pub mod plot;
+pub mod monitor;
 pub mod render;
 pub mod stream;
+pub mod train_encoder;
