@@ -1,1 +1,2 @@
-//! Shared helpers for the cross-crate tests in `tests/tests/`.
+//! Tests that cross crates live in `tests/tests/` (the runtime's engine and sinks checked with the
+//! protocol crate's decoder, on loopback UDP).
