@@ -1,6 +1,6 @@
-//! Across crates: the runtime's streaming engine and OSC sender, decoded by the protocol crate, on loopback: audio → scheduler → OSC sender → a UDP socket in
-//! the test, decoded with the protocol crate. The motion model is a small deterministic test model
-//! (speech energy → jaw), so these tests check the engine, not the 3DiFACE models.
+//! Across crates: the runtime's streaming engine end to end on loopback — audio → scheduler → OSC
+//! sender → a UDP socket in the test, decoded with the protocol crate. The motion model is a small
+//! deterministic test model (speech energy → jaw), so these tests check the engine, not 3DiFACE.
 
 use std::net::UdpSocket;
 use std::sync::atomic::AtomicBool;
