@@ -122,6 +122,7 @@ fn tiny_corpus_is_complete_and_exact() {
     );
 
     let mut bilabials = 0;
+    let mut pauses_checked = 0;
     for c in clips {
         let id = c["id"].as_str().unwrap();
         let voice = c["voice"].as_str().unwrap();
@@ -166,6 +167,46 @@ fn tiny_corpus_is_complete_and_exact() {
             duration - last > -0.002 && duration - last < 0.15,
             "{id}: {last} vs {duration}"
         );
+
+        // The timeline sits on the audio: the leading pause is near-silent, the vowels are loud.
+        let pcm: Vec<f64> = hound::WavReader::open(&wav)
+            .unwrap()
+            .samples::<i16>()
+            .map(|s| f64::from(s.unwrap()) / 32768.0)
+            .collect();
+        let db = |a: f64, b: f64| {
+            let (i, j) = (
+                (a * 16000.0) as usize,
+                ((b * 16000.0) as usize).min(pcm.len()),
+            );
+            let p = pcm[i..j].iter().map(|v| v * v).sum::<f64>() / (j - i).max(1) as f64;
+            10.0 * p.max(1e-12).log10()
+        };
+        let vowels: Vec<f64> = segs
+            .iter()
+            .filter(|s| {
+                [
+                    "AA", "AE", "AH", "AO", "EH", "IH", "IY", "UW", "EY", "AY", "OW",
+                ]
+                .contains(&s["phoneme"].as_str().unwrap())
+            })
+            .map(|s| db(s["start"].as_f64().unwrap(), s["end"].as_f64().unwrap()))
+            .collect();
+        let vowel_db = vowels.iter().sum::<f64>() / vowels.len() as f64;
+        if c.get("augmentation").is_none() {
+            // Every pause of 60 ms or more (its middle part) is far quieter than the vowels.
+            for s in segs.iter().filter(|s| s["phoneme"] == "SIL") {
+                let (a, b) = (s["start"].as_f64().unwrap(), s["end"].as_f64().unwrap());
+                if b - a >= 0.06 && b < duration - 0.05 {
+                    let pause_db = db(a + 0.01, b - 0.01);
+                    pauses_checked += 1;
+                    assert!(
+                        vowel_db - pause_db > 30.0,
+                        "{id}: vowels {vowel_db:.1} dB, pause {a:.3}–{b:.3} s {pause_db:.1} dB"
+                    );
+                }
+            }
+        }
 
         let rec = Recording::load(&out.join(c["motion"].as_str().unwrap())).unwrap();
         let frames = rec.frames();
@@ -212,5 +253,6 @@ fn tiny_corpus_is_complete_and_exact() {
         bilabials >= 5,
         "only {bilabials} bilabials in the tiny corpus"
     );
+    assert!(pauses_checked >= 3, "only {pauses_checked} pauses to check");
     std::fs::remove_dir_all(&out).unwrap();
 }

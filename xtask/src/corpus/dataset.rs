@@ -163,6 +163,54 @@ struct Stats {
     end_mismatch_max: BTreeMap<&'static str, f64>,
     voices: BTreeMap<String, usize>,
     styles: [usize; styles::COUNT],
+    /// Per style: frames, and sums of jawOpen, mouthSmile, mouthPucker.
+    style_frames: [usize; styles::COUNT],
+    style_sums: [[f64; 3]; styles::COUNT],
+    /// Per engine, per timeline shift: (sum of vowel energy dB, vowels, sum of pause energy dB,
+    /// pauses). Speech is loud in vowels and quiet in pauses only where the timeline is aligned.
+    alignment: BTreeMap<&'static str, [(f64, usize, f64, usize); SHIFTS_MS.len()]>,
+}
+
+/// Timeline shifts (ms) for the alignment check.
+const SHIFTS_MS: [f64; 7] = [-40.0, -20.0, -10.0, 0.0, 10.0, 20.0, 40.0];
+
+/// Mean energy (dB) of `x` over `a..b` seconds, `None` if the interval is outside the audio.
+fn interval_db(x: &[f32], a: f64, b: f64) -> Option<f64> {
+    let sr = f64::from(SAMPLE_RATE);
+    if a < 0.0 {
+        return None;
+    }
+    let (i, j) = ((a * sr) as usize, ((b * sr) as usize).min(x.len()));
+    if j <= i + 16 {
+        return None;
+    }
+    let p = x[i..j].iter().map(|&v| f64::from(v).powi(2)).sum::<f64>() / (j - i) as f64;
+    Some(10.0 * p.max(1e-12).log10())
+}
+
+/// Vowel-vs-pause energy at each shift of the timeline: interior pauses of at least 80 ms (their
+/// middle part) against vowels of at least 60 ms.
+fn alignment(x: &[f32], segments: &[Segment]) -> [(f64, usize, f64, usize); SHIFTS_MS.len()] {
+    let mut out = [(0.0, 0, 0.0, 0); SHIFTS_MS.len()];
+    let last = segments.len().saturating_sub(1);
+    for (k, shift) in SHIFTS_MS.iter().enumerate() {
+        let d = shift / 1000.0;
+        for (i, seg) in segments.iter().enumerate() {
+            let len = seg.end - seg.start;
+            if seg.phoneme.is_vowel() && len >= 0.06 {
+                if let Some(db) = interval_db(x, seg.start + d, seg.end + d) {
+                    out[k].0 += db;
+                    out[k].1 += 1;
+                }
+            } else if seg.phoneme == Phoneme::SIL && i > 0 && i < last && len >= 0.08 {
+                if let Some(db) = interval_db(x, seg.start + 0.02 + d, seg.end - 0.02 + d) {
+                    out[k].2 += db;
+                    out[k].3 += 1;
+                }
+            }
+        }
+    }
+    out
 }
 
 impl Stats {
@@ -196,6 +244,22 @@ impl Stats {
         }
         for i in 0..styles::COUNT {
             self.styles[i] += o.styles[i];
+            self.style_frames[i] += o.style_frames[i];
+            for c in 0..3 {
+                self.style_sums[i][c] += o.style_sums[i][c];
+            }
+        }
+        for (k, v) in &o.alignment {
+            let e = self
+                .alignment
+                .entry(k)
+                .or_insert([(0.0, 0, 0.0, 0); SHIFTS_MS.len()]);
+            for (a, b) in e.iter_mut().zip(v) {
+                a.0 += b.0;
+                a.1 += b.1;
+                a.2 += b.2;
+                a.3 += b.3;
+            }
         }
     }
 }
@@ -479,6 +543,17 @@ fn make_clip(
     stats.end_mismatch_max.insert(key, mismatch.abs());
     stats.voices.insert(plan.voice.id(), 1);
     stats.styles[plan.style] = 1;
+    stats.style_frames[plan.style] = back.frames().len();
+    for m in back.frames().iter().map(motion::mouth_of) {
+        let m = m?;
+        let sums = &mut stats.style_sums[plan.style];
+        sums[0] += m.jaw_open;
+        sums[1] += 0.5 * (m.smile[0] + m.smile[1]);
+        sums[2] += m.pucker;
+    }
+    stats
+        .alignment
+        .insert(engine, alignment(&samples, &segments));
 
     let entry = ClipEntry {
         id: plan.id.clone(),
@@ -747,6 +822,38 @@ fn summary(s: &Stats, clips: &[ClipEntry], elapsed: f64, out: &Path) -> Result<S
             v
         )?;
     }
+    writeln!(r, "  timeline alignment (mean vowel energy − mean pause energy, dB) by shift of the timeline:")?;
+    for (engine, v) in &s.alignment {
+        let cells: Vec<String> = SHIFTS_MS
+            .iter()
+            .zip(v)
+            .map(|(sh, (ve, vn, pe, pn))| {
+                let c = ve / (*vn).max(1) as f64 - pe / (*pn).max(1) as f64;
+                format!("{sh:+.0} ms {c:.1}")
+            })
+            .collect();
+        writeln!(
+            r,
+            "    {engine} ({} vowels, {} pauses): {}",
+            v[3].1,
+            v[3].3,
+            cells.join(", ")
+        )?;
+    }
+    writeln!(r, "  styles (mean jawOpen, smile, pucker):")?;
+    for st in styles::all() {
+        let n = s.style_frames[st.id].max(1) as f64;
+        let m = s.style_sums[st.id];
+        writeln!(
+            r,
+            "    {} {:<8} {:.3} {:.3} {:.3}",
+            st.id,
+            st.name,
+            m[0] / n,
+            m[1] / n,
+            m[2] / n
+        )?;
+    }
     let ratio = |a: usize, b: usize| {
         if b == 0 {
             f64::NAN
@@ -828,6 +935,41 @@ fn summary(s: &Stats, clips: &[ClipEntry], elapsed: f64, out: &Path) -> Result<S
 mod tests {
     use super::*;
     use crate::corpus::articulation::Mouth;
+
+    #[test]
+    fn alignment_check_peaks_at_the_true_timeline() {
+        // 0.3 s silence, 0.3 s tone, 0.2 s silence, 0.3 s tone, 0.2 s silence.
+        let mut x = vec![0.0f32; 4800];
+        let tone = |n: usize| (0..n).map(|i| (0.3 * (i as f64 * 0.07).sin()) as f32);
+        x.extend(tone(4800));
+        x.extend(vec![0.0; 3200]);
+        x.extend(tone(4800));
+        x.extend(vec![0.0; 3200]);
+        let seg = |p, a, b| Segment {
+            phoneme: p,
+            source: String::new(),
+            start: a,
+            end: b,
+        };
+        let segs = vec![
+            seg(Phoneme::SIL, 0.0, 0.3),
+            seg(Phoneme::AA, 0.3, 0.6),
+            seg(Phoneme::SIL, 0.6, 0.8),
+            seg(Phoneme::AA, 0.8, 1.1),
+            seg(Phoneme::SIL, 1.1, 1.3),
+        ];
+        let a = alignment(&x, &segs);
+        let contrast: Vec<f64> = a
+            .iter()
+            .map(|(v, vn, p, pn)| v / *vn as f64 - p / *pn as f64)
+            .collect();
+        let zero = SHIFTS_MS.iter().position(|&s| s == 0.0).unwrap();
+        assert!(contrast[zero] > 80.0, "{contrast:?}");
+        assert!(
+            contrast[0] < contrast[zero] - 10.0 && contrast[6] < contrast[zero] - 10.0,
+            "{contrast:?}"
+        );
+    }
 
     #[test]
     fn sentence_splits_are_disjoint_and_sized() {
