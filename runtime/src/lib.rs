@@ -11,5 +11,6 @@ pub mod kernels;
 pub mod models;
 pub mod sink;
 pub mod synth;
+pub mod train;
 
 pub use error::{Error, Result};

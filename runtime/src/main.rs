@@ -32,6 +32,10 @@ enum Command {
     Monitor(cli::monitor::MonitorArgs),
     /// Convert an official 3DiFACE checkpoint (model*.pt + args.yml) to safetensors + manifest.
     Convert(cli::convert::ConvertArgs),
+    /// Train the face and head models on a facecast dataset (see DATASET.md) into a model folder.
+    Train(cli::train::TrainArgs),
+    /// Personalise a trained model on a short target dataset (style map and output layer only).
+    Finetune(cli::train::FinetuneArgs),
     /// Pre-train the small Wav2Vec2 audio encoder on a dataset with phoneme timings.
     TrainEncoder(cli::train_encoder::TrainEncoderArgs),
 }
@@ -46,6 +50,8 @@ fn main() -> anyhow::Result<()> {
         Command::Bundle(a) => cli::bundle::run(a),
         Command::Plot(a) => cli::plot::run(a),
         Command::Convert(a) => cli::convert::run(a),
+        Command::Train(a) => cli::train::run_train(a),
+        Command::Finetune(a) => cli::train::run_finetune(a),
         Command::TrainEncoder(a) => cli::train_encoder::run(a),
         Command::Monitor(a) => cli::monitor::run(a),
     }

@@ -7,4 +7,5 @@ pub mod plot;
 pub mod monitor;
 pub mod render;
 pub mod stream;
+pub mod train;
 pub mod train_encoder;

@@ -389,12 +389,53 @@ impl Conv1d {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = if self.kernel == 3 {
-            pad1(x, self.padding)?.conv1d(&self.weight, 0, self.stride, 1, 1)?
+        let x = if self.kernel == 3 {
+            pad1(x, self.padding)?
+        } else {
+            x.clone()
+        };
+        // Under autograd (training) the convolution is an unfold + matmul: candle 0.11's conv1d
+        // backward gave wrong input gradients (tests/train_pipeline.rs checks ours). Inference
+        // keeps conv1d.
+        let y = if self.weight.track_op() || x.track_op() {
+            self.unfolded(&x)?
         } else {
             x.conv1d(&self.weight, 0, self.stride, 1, 1)?
         };
         Ok(y.broadcast_add(&self.bias)?)
+    }
+
+    /// `conv1d` (no padding) as `W[out, in·k] × cols[in·k, t]`, built from differentiable views.
+    fn unfolded(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, c_in, l) = x.dims3()?;
+        let (c_out, _, k) = self.weight.dims3()?;
+        let cols = if self.stride == 1 {
+            let l_out = l + 1 - k;
+            let taps: Vec<Tensor> = (0..k)
+                .map(|j| x.narrow(2, j, l_out))
+                .collect::<candle_core::Result<_>>()?;
+            Tensor::stack(&taps, 2)?.reshape((b, c_in * k, l_out))?
+        } else if self.stride == k && l % k == 0 {
+            x.reshape((b, c_in, l / k, k))?
+                .transpose(2, 3)?
+                .contiguous()?
+                .reshape((b, c_in * k, l / k))?
+        } else {
+            return Err(Error::Config(format!(
+                "training a conv with kernel {k} and stride {} on {l} frames is not supported",
+                self.stride
+            )));
+        };
+        let l_out = cols.dim(2)?;
+        let w = self.weight.reshape((c_out, c_in * k))?;
+        let y = cols
+            .transpose(1, 2)?
+            .contiguous()?
+            .reshape((b * l_out, c_in * k))?
+            .matmul(&w.t()?)?;
+        Ok(y.reshape((b, l_out, c_out))?
+            .transpose(1, 2)?
+            .contiguous()?)
     }
 }
 

@@ -1,0 +1,161 @@
+//! `facecast train` (face and head denoisers on a facecast dataset → a model folder) and
+//! `facecast finetune` (personalise a trained model's style map and output layer).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use facecast_runtime::train::diffusion_train::{
+    finetune, train_model, Encoder, FinetuneConfig, TrainConfig,
+};
+
+fn parse_multi(s: &str) -> Result<Vec<usize>, String> {
+    s.split(',')
+        .map(|p| {
+            p.trim()
+                .parse::<usize>()
+                .map_err(|e| format!("`{p}` in `{s}`: {e}"))
+        })
+        .collect()
+}
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// Dataset folder (manifest.json, clips/; see DATASET.md).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Model folder to write (holistic.json, face/, head/, checkpoint/, training.json).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Face training steps.
+    #[arg(long, default_value_t = 2000)]
+    pub steps: usize,
+    /// Head training steps (default: half the face steps; 0 = no head model).
+    #[arg(long)]
+    pub head_steps: Option<usize>,
+    #[arg(long, default_value_t = 16)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Frozen audio encoder folder (config.json + model.safetensors, Hugging Face names).
+    /// Without it a small seeded random Wav2Vec2 is used.
+    #[arg(long)]
+    pub encoder: Option<PathBuf>,
+    /// Denoiser width (face and head; the head reads the face's `ch`-wide features).
+    #[arg(long, default_value_t = 64)]
+    pub ch: usize,
+    /// Face channel multipliers, `1,2` (must be 1,2,4,…).
+    #[arg(long, default_value = "1,2", value_parser = parse_multi)]
+    pub ch_multi: Vec<usize>,
+    #[arg(long, default_value = "1,2", value_parser = parse_multi)]
+    pub head_ch_multi: Vec<usize>,
+    /// Diffusion steps T (cosine schedule).
+    #[arg(long, default_value_t = 500)]
+    pub diffusion_steps: usize,
+    /// Face window, frames.
+    #[arg(long, default_value_t = 30)]
+    pub window: usize,
+    /// Head window, frames.
+    #[arg(long, default_value_t = 60)]
+    pub head_window: usize,
+    /// Write a checkpoint every N steps.
+    #[arg(long, default_value_t = 500)]
+    pub checkpoint_every: usize,
+    /// Validation loss every N steps.
+    #[arg(long, default_value_t = 250)]
+    pub val_every: usize,
+    /// Leave out the augmented variants of the train clips.
+    #[arg(long)]
+    pub no_augmented: bool,
+    /// Use only the first N clean train clips (and their variants); 0 = all.
+    #[arg(long, default_value_t = 0)]
+    pub max_clips: usize,
+    /// Continue from OUT/checkpoint (same options required).
+    #[arg(long)]
+    pub resume: bool,
+}
+
+pub fn run_train(a: TrainArgs) -> Result<()> {
+    let encoder = match &a.encoder {
+        Some(d) => Encoder::from_dir(d)
+            .with_context(|| format!("loading the audio encoder from {}", d.display()))?,
+        None => {
+            eprintln!(
+                "no --encoder: using a seeded random small Wav2Vec2 (seed {})",
+                a.seed
+            );
+            Encoder::random(a.seed)?
+        }
+    };
+    let cfg = TrainConfig {
+        seed: a.seed,
+        face_steps: a.steps,
+        head_steps: a.head_steps.unwrap_or(a.steps / 2),
+        batch: a.batch,
+        lr: a.lr,
+        diffusion_steps: a.diffusion_steps,
+        ch: a.ch,
+        ch_multi: a.ch_multi,
+        head_ch_multi: a.head_ch_multi,
+        window: a.window,
+        head_window: a.head_window,
+        checkpoint_every: a.checkpoint_every,
+        val_every: a.val_every,
+        augmented: !a.no_augmented,
+        max_clips: a.max_clips,
+        ..TrainConfig::default()
+    };
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let p = train_model(&a.data, &a.out, &encoder, &cfg, a.resume, &mut |l| {
+        eprintln!("{l}")
+    })
+    .with_context(|| format!("training on {}", a.data.display()))?;
+    println!("{}", p.display());
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct FinetuneArgs {
+    /// The trained model's holistic.json.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// The target speaker's dataset (30–100 s is enough).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Folder for the personalised model.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 300)]
+    pub steps: usize,
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Identity slot trained for the target (the authors personalise into slot 2).
+    #[arg(long, default_value_t = 2)]
+    pub identity: usize,
+    #[arg(long, default_value_t = 30)]
+    pub window: usize,
+}
+
+pub fn run_finetune(a: FinetuneArgs) -> Result<()> {
+    let fc = FinetuneConfig {
+        steps: a.steps,
+        batch: a.batch,
+        lr: a.lr,
+        seed: a.seed,
+        identity: a.identity,
+        window: a.window,
+        vel_weight: 10.0,
+        cond_drop: 0.1,
+    };
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let p = finetune(&a.model, &a.data, &a.out, &fc, &mut |l| eprintln!("{l}"))
+        .with_context(|| format!("personalising {}", a.model.display()))?;
+    println!("{}", p.display());
+    Ok(())
+}

@@ -1,0 +1,555 @@
+//! Training on a tiny dataset written by the tests (3 clips: speech-like tones whose envelope
+//! drives jawOpen, and a nodding head): the dataset reader, gradients, overfitting a fixed
+//! batch, determinism, checkpoint/resume, AdamW, the model folder and personalisation.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use candle_core::{Device, Tensor, Var};
+use candle_nn::{Optimizer, ParamsAdamW};
+use facecast_protocol::{Frame, Group, GroupKind, Layout, Recording, RecordingHeader};
+use facecast_runtime::audio::write_wav_mono;
+use facecast_runtime::diffusion::{NoiseSchedule, Sampling, Schedule};
+use facecast_runtime::models::face_unet::FaceUnet;
+use facecast_runtime::synth::render::{render, RenderOptions};
+use facecast_runtime::synth::{Holistic, SynthOptions};
+use facecast_runtime::train::checkpoint::{load_tensors, AdamW, ParamSet};
+use facecast_runtime::train::dataset::{channels_of, frames_for_samples, Dataset, Split};
+use facecast_runtime::train::diffusion_train::{
+    face_config, face_loss, finetune, head_config, head_loss, train, train_batch, train_model,
+    Encoder, FinetuneConfig, Part, Prepared, RunPaths, TrainConfig, FINETUNE_PREFIXES,
+};
+
+fn tmp(name: &str) -> PathBuf {
+    let p = std::env::temp_dir().join(format!("facecast-train-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&p);
+    std::fs::create_dir_all(&p).unwrap();
+    p
+}
+
+fn layout() -> Layout {
+    Layout::new(vec![Group::Neck, Group::Jaw, Group::Arkit]).unwrap()
+}
+
+/// Writes one clip: `seconds` of a 200 Hz tone with a syllable-rate envelope; jawOpen follows the
+/// envelope, the neck pitch nods slowly.
+fn write_clip(dir: &Path, id: &str, seconds: f64, phase: f64, frames_delta: isize) -> usize {
+    let n = (seconds * 16000.0) as usize;
+    let env = |t: f64| (0.5 + 0.5 * (t * 2.0 * std::f64::consts::PI * 3.0 + phase).sin()).powi(2);
+    let audio: Vec<f32> = (0..n)
+        .map(|i| {
+            let t = i as f64 / 16000.0;
+            (0.3 * env(t) * (t * 2.0 * std::f64::consts::PI * 200.0).sin()) as f32
+        })
+        .collect();
+    write_wav_mono(&dir.join(format!("clips/{id}.wav")), &audio, 16000).unwrap();
+    let lay = Arc::new(layout());
+    let mut h = RecordingHeader::new(layout(), 30.0);
+    h.sample_rate = Some(16000);
+    let mut rec = Recording::new(h).unwrap();
+    let frames = (frames_for_samples(n) as isize + frames_delta) as usize;
+    let jaw_open = 3 + 3 + 24; // neck (3), jaw (3), then ARKit index 24 = jawOpen
+    for k in 0..frames {
+        let t = k as f64 / 30.0;
+        let mut v = vec![0f32; 58];
+        v[0] = (0.1 * (t * 2.0 + phase).sin()) as f32;
+        v[1] = (0.05 * (t * 1.3).cos()) as f32;
+        let o = env(t) as f32 * 0.6;
+        v[3] = 0.3 * o;
+        v[jaw_open] = o;
+        v[jaw_open + 1] = 0.2 * (1.0 - o); // another channel anti-correlated
+        rec.push(Frame::new(lay.clone(), k as u64, t, v).unwrap())
+            .unwrap();
+    }
+    rec.save(&dir.join(format!("clips/{id}.motion.json")))
+        .unwrap();
+    frames
+}
+
+/// A dataset folder with 2 train clips (styles 0 and 1), 1 validation clip and a test clip.
+fn tiny_dataset(name: &str) -> PathBuf {
+    let dir = tmp(name);
+    std::fs::create_dir_all(dir.join("clips")).unwrap();
+    let clips = [
+        ("a-train", "train", 0, 3.0, 0.0),
+        ("b-train", "train", 1, 2.5, 1.0),
+        ("c-val", "validation", 0, 2.2, 2.0),
+        ("d-test", "test", 1, 2.1, 3.0),
+    ];
+    let mut entries = Vec::new();
+    for (id, split, style, secs, ph) in clips {
+        let frames = write_clip(&dir, id, secs, ph, 0);
+        entries.push(serde_json::json!({
+            "id": id, "split": split, "style": style, "frames": frames,
+            "audio": format!("clips/{id}.wav"), "motion": format!("clips/{id}.motion.json"),
+        }));
+    }
+    std::fs::write(
+        dir.join("clips/a-train.phonemes.json"),
+        r#"{"format":"facecast-phonemes","version":1,"phonemes":[{"phoneme":"SIL","start":0.0,"end":0.5},{"phoneme":"P","start":0.5,"end":3.0}]}"#,
+    )
+    .unwrap();
+    entries[0]["phonemes"] = "clips/a-train.phonemes.json".into();
+    let manifest = serde_json::json!({
+        "format": "facecast-dataset", "version": 1, "sample_rate": 16000, "fps": 30.0,
+        "layout": layout(), "styles": [{"id": 0}, {"id": 1}],
+        "splits": {"train": 2, "validation": 1, "test": 1}, "clips": entries,
+    });
+    std::fs::write(
+        dir.join("manifest.json"),
+        serde_json::to_string_pretty(&manifest).unwrap(),
+    )
+    .unwrap();
+    dir
+}
+
+fn tiny_cfg() -> TrainConfig {
+    TrainConfig {
+        seed: 7,
+        face_steps: 6,
+        head_steps: 4,
+        batch: 4,
+        lr: 1e-3,
+        diffusion_steps: 50,
+        ch: 16,
+        window: 30,
+        head_window: 60,
+        checkpoint_every: 3,
+        val_every: 3,
+        ..TrainConfig::default()
+    }
+}
+
+fn quiet() -> impl FnMut(&str) {
+    |_: &str| {}
+}
+
+fn snapshot(p: &ParamSet) -> HashMap<String, Vec<f32>> {
+    p.snapshot()
+        .unwrap()
+        .into_iter()
+        .map(|(k, t)| (k, t.flatten_all().unwrap().to_vec1::<f32>().unwrap()))
+        .collect()
+}
+
+#[test]
+fn dataset_reader_reads_splits_audio_motion_and_groups() {
+    let dir = tiny_dataset("reader");
+    let ds = Dataset::open(&dir).unwrap();
+    assert_eq!(ds.num_styles, 2);
+    assert_eq!(ds.split(Split::Train, true).len(), 2);
+    assert_eq!(ds.split(Split::Validation, true).len(), 1);
+    assert_eq!(ds.split(Split::Test, true).len(), 1);
+    let face = channels_of(&ds.layout, &[GroupKind::Jaw, GroupKind::Arkit]).unwrap();
+    assert_eq!(face, (3..58).collect::<Vec<_>>());
+    let c = ds.split(Split::Train, false)[0];
+    let d = ds.load(c).unwrap();
+    assert_eq!(d.audio.len(), 48000);
+    assert_eq!(d.frames, frames_for_samples(48000));
+    assert_eq!(d.motion.len(), d.frames * 58);
+    assert!((d.motion[3] - 0.3 * d.motion[30]).abs() < 1e-6);
+    let ph = ds.phonemes(c).unwrap().unwrap();
+    assert_eq!(ph[1].phoneme, "P");
+    assert!(ds
+        .phonemes(ds.split(Split::Train, false)[1])
+        .unwrap()
+        .is_none());
+    // A layout without the group asked for names it.
+    let e = channels_of(&Layout::arkit(), &[GroupKind::Neck]).unwrap_err();
+    assert!(e.to_string().contains("neck"), "{e}");
+
+    // A motion file one frame short is refused with both counts named.
+    let bad = tiny_dataset("reader-bad");
+    write_clip(&bad, "a-train", 3.0, 0.0, -1);
+    let ds = Dataset::open(&bad).unwrap();
+    let e = ds
+        .load(ds.split(Split::Train, false)[0])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("motion frames") && e.contains("expected"), "{e}");
+    std::fs::write(bad.join("manifest.json"), "{\"format\":\"x\"}").unwrap();
+    let e = Dataset::open(&bad).unwrap_err().to_string();
+    assert!(e.contains("manifest"), "{e}");
+}
+
+fn prepared(name: &str, cfg: &TrainConfig) -> (Prepared, Encoder) {
+    let dir = tiny_dataset(name);
+    let ds = Dataset::open(&dir).unwrap();
+    let enc = Encoder::random(3).unwrap();
+    let prep = Prepared::load(&ds, &enc, cfg, &mut quiet()).unwrap();
+    (prep, enc)
+}
+
+#[test]
+fn face_gradients_match_finite_differences() {
+    let cfg = TrainConfig {
+        cond_drop: 0.0,
+        ..tiny_cfg()
+    };
+    let (prep, _) = prepared("grad", &cfg);
+    let fcfg = face_config(&prep, &cfg);
+    let dev = Device::Cpu;
+    let params = ParamSet::init_face(&fcfg, cfg.diffusion_steps, 1, &dev).unwrap();
+    let sched = Schedule::new(NoiseSchedule::Cosine, cfg.diffusion_steps).unwrap();
+    let batch = train_batch(&prep, &cfg, Part::Face, 0, None, &dev).unwrap();
+    assert_eq!(batch.x0.dims(), &[4, 30, 55]);
+    let loss_of = |p: &ParamSet| {
+        let m = FaceUnet::load(&fcfg, &p.weights(), &dev).unwrap();
+        face_loss(&m, &sched, &batch, cfg.vel_weight).unwrap()
+    };
+    // PyTorch's default init shrinks activations layer by layer, which leaves the first layers'
+    // gradients below what f32 finite differences resolve: check at doubled weights.
+    let doubled: HashMap<String, Tensor> = params
+        .snapshot()
+        .unwrap()
+        .into_iter()
+        .map(|(k, t)| (k, (t * 2.0).unwrap()))
+        .collect();
+    params.assign(&doubled).unwrap();
+    let grads = loss_of(&params).total.backward().unwrap();
+    // The training path (unfolded convolutions, taken under autograd) computes what inference
+    // (conv1d on plain tensors) computes.
+    let detached: HashMap<String, Tensor> = params.snapshot().unwrap();
+    let m = FaceUnet::load(
+        &fcfg,
+        &facecast_runtime::models::unet_blocks::WeightMap::new(detached),
+        &dev,
+    )
+    .unwrap();
+    let inf = face_loss(&m, &sched, &batch, cfg.vel_weight)
+        .unwrap()
+        .value()
+        .unwrap();
+    let tr = loss_of(&params).value().unwrap();
+    assert!(
+        (inf - tr).abs() <= 1e-5 * tr.abs().max(1.0),
+        "inference {inf} vs training {tr}"
+    );
+    // Tensors before and inside the U-Net: their gradients flow through convolutions of every
+    // batch item, the infusion concatenations, the transposed conv and the timestep MLP.
+    // Each is checked as the directional derivative along its own gradient, d = |g|².
+    for name in [
+        "encoder.in_embed.0.weight",
+        "encoder.in_infuse.0.weight",
+        "encoder.mle_layers.0.mle_layer.0.weight",
+        "decoder.mle_layers.0.mle_layer.0.weight",
+        "decoder.infusion_layers.0.0.weight",
+        "encoder.embed_timestep.time_embed.0.weight",
+        "audio_feature_map.weight",
+    ] {
+        let var = params.var(name).unwrap();
+        let g = grads.get(var).unwrap().clone();
+        let g2: f64 = g
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap() as f64;
+        let norm = g2.sqrt();
+        assert!(
+            norm > 1e-4,
+            "{name}: gradient norm {norm} too small to check"
+        );
+        let orig = var.as_tensor().copy().unwrap();
+        let eps = 1e-2 / norm;
+        let at = |d: f64| {
+            var.set(&(&orig + (&g * d).unwrap()).unwrap()).unwrap();
+            loss_of(&params).value().unwrap() as f64
+        };
+        let fd = (at(eps) - at(-eps)) / (2.0 * eps);
+        var.set(&orig).unwrap();
+        let rel = (fd - g2).abs() / g2;
+        assert!(
+            rel < 0.05,
+            "{name}: autograd |g|² {g2}, finite difference {fd}"
+        );
+    }
+}
+
+#[test]
+fn training_steps_overfit_a_fixed_batch() {
+    let cfg = TrainConfig {
+        cond_drop: 0.0,
+        lr: 3e-3,
+        ..tiny_cfg()
+    };
+    let (prep, _) = prepared("overfit", &cfg);
+    let dev = Device::Cpu;
+    let sched = Schedule::new(NoiseSchedule::Cosine, cfg.diffusion_steps).unwrap();
+    let fcfg = face_config(&prep, &cfg);
+    let face = ParamSet::init_face(&fcfg, cfg.diffusion_steps, 1, &dev).unwrap();
+    let mut opt = AdamW::new(
+        face.select(&[]),
+        ParamsAdamW {
+            lr: cfg.lr,
+            weight_decay: 0.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let b = train_batch(&prep, &cfg, Part::Face, 0, None, &dev).unwrap();
+    let mut first = 0.0;
+    let mut last = 0.0;
+    for s in 0..50 {
+        let m = FaceUnet::load(&fcfg, &face.weights(), &dev).unwrap();
+        let l = face_loss(&m, &sched, &b, cfg.vel_weight).unwrap();
+        if s == 0 {
+            first = l.value().unwrap();
+        }
+        last = l.value().unwrap();
+        opt.backward_step(&l.total).unwrap();
+    }
+    assert!(
+        last < 0.3 * first,
+        "face loss {first} → {last} after 50 steps"
+    );
+
+    let face_model = FaceUnet::load(&fcfg, &face.weights(), &dev).unwrap();
+    let hcfg = head_config(&cfg);
+    let head = ParamSet::init_head(&hcfg, cfg.diffusion_steps, 2, &dev).unwrap();
+    let mut opt = AdamW::new(
+        head.select(&[]),
+        ParamsAdamW {
+            lr: cfg.lr,
+            weight_decay: 0.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let b = train_batch(&prep, &cfg, Part::Head, 0, None, &dev).unwrap();
+    assert_eq!(b.x0.dims(), &[4, 60, 3]);
+    let known: f32 = b.known.sum_all().unwrap().to_scalar().unwrap();
+    assert!(known > 0.0, "some head samples carry keyframes");
+    let mut first = 0.0;
+    let mut last = 0.0;
+    for s in 0..50 {
+        let m = facecast_runtime::models::head_unet::HeadUnet::load(&hcfg, &head.weights(), &dev)
+            .unwrap();
+        let l = head_loss(&m, &face_model, &sched, &b, &cfg).unwrap();
+        if s == 0 {
+            first = l.value().unwrap();
+        }
+        last = l.value().unwrap();
+        opt.backward_step(&l.total).unwrap();
+    }
+    assert!(
+        last < 0.5 * first,
+        "head loss {first} → {last} after 50 steps"
+    );
+}
+
+#[test]
+fn adamw_matches_candle_nn_and_restores_its_state() {
+    let dev = Device::Cpu;
+    let init = Tensor::new(&[[1.0f32, -2.0], [0.5, 3.0]], &dev).unwrap();
+    let target = Tensor::new(&[[0.0f32, 1.0], [2.0, -1.0]], &dev).unwrap();
+    let p = ParamsAdamW {
+        lr: 0.05,
+        weight_decay: 0.01,
+        ..Default::default()
+    };
+    let a = Var::from_tensor(&init).unwrap();
+    let b = Var::from_tensor(&init).unwrap();
+    let mut ours = AdamW::new(vec![("w".into(), a.clone())], p.clone()).unwrap();
+    let mut theirs = candle_nn::AdamW::new(vec![b.clone()], p.clone()).unwrap();
+    let loss = |v: &Var| {
+        (v.as_tensor() - &target)
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+    };
+    for _ in 0..5 {
+        ours.backward_step(&loss(&a)).unwrap();
+        theirs.backward_step(&loss(&b)).unwrap();
+    }
+    let va = a
+        .as_tensor()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    let vb = b
+        .as_tensor()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    assert_eq!(va, vb);
+    // A fresh optimiser restored from the state continues identically.
+    let c = Var::from_tensor(a.as_tensor()).unwrap();
+    let mut restored = AdamW::new(vec![("w".into(), c.clone())], p).unwrap();
+    restored.restore(&ours.state().unwrap()).unwrap();
+    assert_eq!(restored.steps_taken(), 5);
+    ours.backward_step(&loss(&a)).unwrap();
+    restored.backward_step(&loss(&c)).unwrap();
+    assert_eq!(
+        a.as_tensor()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap(),
+        c.as_tensor()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+    );
+}
+
+#[test]
+fn training_is_deterministic_and_resume_equals_an_uninterrupted_run() {
+    let cfg = tiny_cfg();
+    let (prep, _) = prepared("determinism", &cfg);
+    let run =
+        |name: &str, cfg: &TrainConfig, stop: Option<usize>, resume: bool, out: Option<PathBuf>| {
+            let out = out.unwrap_or_else(|| tmp(name));
+            let t = train(
+                &prep,
+                cfg,
+                &RunPaths {
+                    out: out.clone(),
+                    resume,
+                    stop_after: stop,
+                },
+                &mut quiet(),
+            )
+            .unwrap();
+            (t, out)
+        };
+    let (a, _) = run("det-a", &cfg, None, false, None);
+    let (b, _) = run("det-b", &cfg, None, false, None);
+    assert!(a.complete && b.complete);
+    let (fa, fb) = (snapshot(&a.face), snapshot(&b.face));
+    assert_eq!(fa, fb, "same seed, same face weights");
+    assert_eq!(
+        snapshot(a.head.as_ref().unwrap()),
+        snapshot(b.head.as_ref().unwrap())
+    );
+    let other = TrainConfig {
+        seed: 8,
+        ..cfg.clone()
+    };
+    let (c, _) = run("det-c", &other, None, false, None);
+    assert_ne!(fa, snapshot(&c.face), "another seed, other weights");
+    // Histories include validation losses.
+    assert!(a
+        .history
+        .iter()
+        .any(|h| h.part == "face" && h.val.is_some()));
+    assert!(a
+        .history
+        .iter()
+        .any(|h| h.part == "head" && h.val.is_some()));
+
+    // Interrupted in the face phase (step 4 of 6, past the checkpoint at 3) and in the head
+    // phase, then resumed: the same weights as the uninterrupted run.
+    for stop in [4usize, 8] {
+        let (d, out) = run(&format!("det-stop{stop}"), &cfg, Some(stop), false, None);
+        assert!(!d.complete);
+        let (e, _) = run("", &cfg, None, true, Some(out.clone()));
+        assert!(e.complete);
+        assert_eq!(
+            fa,
+            snapshot(&e.face),
+            "face after resuming from step {stop}"
+        );
+        assert_eq!(
+            snapshot(a.head.as_ref().unwrap()),
+            snapshot(e.head.as_ref().unwrap()),
+            "head after resuming from step {stop}"
+        );
+        // Resuming with other settings is refused.
+        let e = train(
+            &prep,
+            &TrainConfig {
+                lr: 0.5,
+                ..cfg.clone()
+            },
+            &RunPaths {
+                out,
+                resume: true,
+                stop_after: None,
+            },
+            &mut quiet(),
+        );
+        assert!(e.err().unwrap().to_string().contains("different settings"));
+    }
+}
+
+#[test]
+fn trained_model_folder_renders_and_finetune_changes_only_style_and_output() {
+    let data = tiny_dataset("model-data");
+    let out = tmp("model");
+    let enc = Encoder::random(3).unwrap();
+    let cfg = tiny_cfg();
+    let bundle = train_model(&data, &out, &enc, &cfg, false, &mut quiet()).unwrap();
+    let opts = SynthOptions {
+        sampling: Sampling::Full,
+        guidance: 1.0,
+        seed: 1,
+        identity: 1,
+        head: true,
+    };
+    let synth = Holistic::load(&bundle, opts.clone()).unwrap();
+    let lay = synth.layout();
+    assert_eq!(lay.len(), 58);
+    assert!(lay.contains(GroupKind::Neck) && lay.contains(GroupKind::Arkit));
+    let audio: Vec<f32> = (0..24000)
+        .map(|i| ((i as f32) * 0.08).sin() * 0.2)
+        .collect();
+    let v = render(&synth, &audio, None, RenderOptions::default(), None).unwrap();
+    assert_eq!(v.len(), frames_for_samples(24000) * 58);
+    assert!(v.iter().all(|x| x.is_finite()));
+    let v2 = render(&synth, &audio, None, RenderOptions::default(), None).unwrap();
+    assert_eq!(v, v2, "seeded render");
+
+    let tuned = tmp("tuned");
+    let fc = FinetuneConfig {
+        steps: 5,
+        batch: 2,
+        lr: 1e-2,
+        seed: 1,
+        identity: 1,
+        window: 30,
+        vel_weight: 10.0,
+        cond_drop: 0.1,
+    };
+    let tb = finetune(&bundle, &data, &tuned, &fc, &mut quiet()).unwrap();
+    let before = load_tensors(&out.join("face/model.safetensors")).unwrap();
+    let after = load_tensors(&tuned.join("face/model.safetensors")).unwrap();
+    assert_eq!(before.len(), after.len());
+    let mut changed = Vec::new();
+    for (k, t) in &before {
+        let a = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let b = after[k].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        if a != b {
+            changed.push(k.clone());
+        }
+    }
+    changed.sort();
+    assert_eq!(
+        changed,
+        vec![
+            "decoder.out_embed.bias".to_string(),
+            "decoder.out_embed.weight".into(),
+            "decoder.style_map.weight".into()
+        ]
+    );
+    assert!(changed
+        .iter()
+        .all(|k| FINETUNE_PREFIXES.iter().any(|p| k.starts_with(p))));
+    let synth = Holistic::load(
+        &tb,
+        SynthOptions {
+            identity: 1,
+            ..opts
+        },
+    )
+    .unwrap();
+    let v = render(&synth, &audio, None, RenderOptions::default(), None).unwrap();
+    assert!(v.iter().all(|x| x.is_finite()));
+}
