@@ -27,9 +27,9 @@ pub fn seam_ratio(values: &[f32], channels: usize, chunk_starts: &[usize]) -> Op
     let (mut num, mut n) = (0.0, 0usize);
     for c in 0..channels {
         let (mut seam, mut ns, mut rest, mut nr) = (0.0, 0usize, 0.0, 0usize);
-        for f in 1..frames - 1 {
+        for (f, &seam_here) in at_seam.iter().enumerate().take(frames - 1).skip(1) {
             let a = acc(f, c);
-            if at_seam[f] {
+            if seam_here {
                 seam += a;
                 ns += 1;
             } else {

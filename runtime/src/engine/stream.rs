@@ -87,6 +87,15 @@ pub struct StreamStats {
     pub osc: Option<SendReport>,
     /// Why the stream ended early (device lost, ...), if it did. Frames before it were kept.
     pub stopped_by: Option<String>,
+    /// Resident memory (kB, Linux) against seconds of audio processed, once a minute of audio.
+    pub rss_kb: Vec<(f64, u64)>,
+}
+
+/// Resident set size of this process in kB (Linux `/proc`); `None` elsewhere.
+pub fn rss_kb() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
 }
 
 fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
@@ -180,7 +189,12 @@ pub fn run<M: WindowModel>(
             let x = crate::audio::resample_offline(&samples, rate, SAMPLE_RATE)?;
             let t = Instant::now();
             // Whole seconds at a time, as a long file would be read.
-            for chunk in x.chunks(SAMPLE_RATE as usize) {
+            for (i, chunk) in x.chunks(SAMPLE_RATE as usize).enumerate() {
+                if i % 60 == 0 {
+                    if let Some(kb) = rss_kb() {
+                        stats.rss_kb.push((i as f64, kb));
+                    }
+                }
                 if stop.load(Ordering::Acquire) {
                     stats.stopped_by = Some("stopped by the user".into());
                     break;
@@ -230,6 +244,7 @@ pub fn run<M: WindowModel>(
             let mut dropped_seen = 0u64;
             let mut last_status = Instant::now();
             let mut lag_window: Vec<f64> = Vec::new();
+            let mut next_rss = 0.0f64;
             loop {
                 let finished = done.as_ref().is_some_and(|d| d.load(Ordering::Acquire));
                 let lost = counters.lost.load(Ordering::Acquire);
@@ -303,6 +318,13 @@ pub fn run<M: WindowModel>(
                                 action: format!("hop {} → {} frames", plan.hop, next.hop),
                             });
                         }
+                    }
+                }
+                let audio_s = raw_total as f64 / rate as f64;
+                if audio_s >= next_rss {
+                    next_rss += 60.0;
+                    if let Some(kb) = rss_kb() {
+                        stats.rss_kb.push((audio_s, kb));
                     }
                 }
                 if opts.status_line && last_status.elapsed() > Duration::from_millis(500) {
