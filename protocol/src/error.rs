@@ -18,13 +18,23 @@ pub enum Error {
     Config(String),
     /// A frame that cannot be encoded with the chosen profile and options.
     #[error("cannot encode frame {frame}: {message}")]
-    Encode { frame: u64, message: String },
+    Encode {
+        /// Index of the frame.
+        frame: u64,
+        /// What was wrong.
+        message: String,
+    },
     /// A datagram that is not a valid OSC packet of the expected profile.
     #[error("malformed OSC packet: {0}")]
     Malformed(String),
     /// A recording (JSON or CSV) that cannot be read; `location` names the line/field or JSON path.
     #[error("recording {location}: {message}")]
-    Recording { location: String, message: String },
+    Recording {
+        /// Where: `line 3 column 5 \`jaw.y\``, `frames[12]`, `header`, a path.
+        location: String,
+        /// What was wrong.
+        message: String,
+    },
     /// An I/O failure while reading or writing a recording.
     #[error("I/O error: {0}")]
     Io(#[from] std::io::Error),

@@ -7,6 +7,8 @@
 //! - [`osc`]: the `flame`, `arkit` and `vmc` OSC profiles, encode and decode (wire format in
 //!   PROTOCOL.md at the repository root).
 
+#![warn(missing_docs)]
+
 pub mod arkit;
 pub mod error;
 pub mod frame;
