@@ -3,3 +3,5 @@
 pub mod checkpoint;
 pub mod dataset;
 pub mod diffusion_train;
+pub mod encoder;
+pub mod wav2vec2_grad;

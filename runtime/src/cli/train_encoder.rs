@@ -1,0 +1,102 @@
+//! `facecast train-encoder`: pre-train the small Wav2Vec2 audio encoder on a dataset with
+//! phoneme timings (frame-wise phoneme classification at 50 Hz), to be frozen afterwards.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use facecast_runtime::models::wav2vec2::Wav2Vec2Config;
+use facecast_runtime::train::encoder::{self, OptimOptions, RunOptions};
+
+#[derive(Args, Debug)]
+pub struct TrainEncoderArgs {
+    /// Dataset folder (manifest.json, clips with ID.phonemes.json; see DATASET.md).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output folder: config.json, model.safetensors (best validation accuracy), metrics.json.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Hugging Face config.json of the encoder to train (default: the small built-in one).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Optimiser steps (also the length of the cosine schedule).
+    #[arg(long, default_value_t = 4000)]
+    pub steps: usize,
+    /// Stop earlier after this many minutes of training.
+    #[arg(long)]
+    pub max_minutes: Option<f64>,
+    /// Crops per batch.
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    /// Crop length in CNN frames (50 per second).
+    #[arg(long, default_value_t = 80)]
+    pub crop_frames: usize,
+    /// Peak learning rate (AdamW).
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 0.01)]
+    pub weight_decay: f64,
+    #[arg(long, default_value_t = 200)]
+    pub warmup: usize,
+    /// Validate (and keep the best weights) every this many steps.
+    #[arg(long, default_value_t = 100)]
+    pub eval_every: usize,
+    /// Use at most this many clips per split (quick runs).
+    #[arg(long)]
+    pub max_clips: Option<usize>,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Every other step, train in the 3DiFACE order (CNN features interpolated to this
+    /// video rate before the projection), as the face model uses the encoder; 0: 50 Hz only.
+    #[arg(long, default_value_t = 30.0)]
+    pub video_fps: f64,
+}
+
+pub fn run(a: TrainEncoderArgs) -> Result<()> {
+    let cfg = match &a.config {
+        Some(p) => Wav2Vec2Config::from_hf_json(p)?,
+        None => encoder::small_config(),
+    };
+    eprintln!("loading {} ...", a.data.display());
+    let corpus = encoder::load_corpus(&a.data, &cfg, a.max_clips)
+        .with_context(|| format!("reading the dataset in {}", a.data.display()))?;
+    let opts = RunOptions {
+        optim: OptimOptions {
+            lr: a.lr,
+            weight_decay: a.weight_decay,
+            warmup_steps: a.warmup,
+            total_steps: a.steps,
+            clip_norm: 1.0,
+        },
+        batch: a.batch,
+        crop_frames: a.crop_frames,
+        eval_every: a.eval_every,
+        seed: a.seed,
+        video_fps: (a.video_fps > 0.0).then_some(a.video_fps),
+        max_seconds: a.max_minutes.map(|m| m * 60.0),
+    };
+    let r = encoder::run(&corpus, &cfg, &opts, &a.out, |l| println!("{l}"))?;
+    if let (Some(fps), Some(v), Some(t), Some(tv)) = (
+        r.video_fps,
+        r.validation_accuracy_video,
+        r.test_accuracy_video,
+        r.test_voice_accuracy_video,
+    ) {
+        println!(
+            "3DiFACE order at {fps} fps: frame accuracy validation {v:.4}, test {t:.4}, test_voice {tv:.4}"
+        );
+    }
+    println!(
+        "done: {} steps in {:.0} s, best at step {}; frame accuracy validation {:.4}, test {:.4}, test_voice {:.4} (majority class: {:.4}, {:.4}, {:.4})",
+        r.steps,
+        r.seconds,
+        r.best_step,
+        r.validation_accuracy,
+        r.test_accuracy,
+        r.test_voice_accuracy,
+        r.majority_validation,
+        r.majority_test,
+        r.majority_test_voice
+    );
+    Ok(())
+}

@@ -1,0 +1,343 @@
+//! The differentiable Wav2Vec2 and the encoder pre-training: parity with the inference model
+//! and the HF fixtures, gradient flow, save/load round trip, determinism, frame labels.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use facecast_runtime::models::wav2vec2::{Wav2Vec2Config, Wav2Vec2Model};
+use facecast_runtime::train::encoder::{
+    frame_labels, hf_config_json, interpolated_labels, small_config, video_frames, EncoderTrainer,
+    OptimOptions, PHONEMES,
+};
+use facecast_runtime::train::wav2vec2_grad::Wav2Vec2Grad;
+
+const TOL: f32 = 1e-4;
+
+fn data(p: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(p)
+}
+
+fn load(p: &str) -> HashMap<String, Tensor> {
+    candle_core::safetensors::load(data(p), &Device::Cpu).unwrap()
+}
+
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+    assert_eq!(a.dims(), b.dims(), "shape mismatch");
+    a.sub(b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
+fn check(name: &str, got: &Tensor, want: &Tensor) {
+    let d = max_abs_diff(got, want);
+    println!("{name}: max abs diff {d:.3e}");
+    assert!(d <= TOL, "{name}: max abs diff {d} > {TOL}");
+}
+
+/// Every stage of the candle-ops forward against the f32-kernel inference model (and,
+/// where given, the PyTorch fixture).
+fn compare(
+    grad: &Wav2Vec2Grad,
+    inf: &Wav2Vec2Model,
+    audio: &Tensor,
+    fixture: Option<&HashMap<String, Tensor>>,
+) {
+    let g = grad.forward(audio).unwrap();
+    let r = inf.forward(audio).unwrap();
+    check("cnn_features", &g.cnn_features, &r.cnn_features);
+    check("extract_features", &g.extract_features, &r.extract_features);
+    check("projected", &g.projected, &r.projected);
+    assert_eq!(g.hidden_states.len(), r.hidden_states.len());
+    for (i, (a, b)) in g.hidden_states.iter().zip(&r.hidden_states).enumerate() {
+        check(&format!("hidden_states.{i}"), a, b);
+    }
+    check(
+        "last_hidden_state",
+        &g.last_hidden_state,
+        &r.last_hidden_state,
+    );
+    if let Some(io) = fixture {
+        check(
+            "fixture extract_features",
+            &g.extract_features,
+            &io["extract_features"],
+        );
+        for i in 0..g.hidden_states.len() {
+            check(
+                &format!("fixture hidden_states.{i}"),
+                &g.hidden_states[i],
+                &io[&format!("hidden_states.{i}")],
+            );
+        }
+        check(
+            "fixture last_hidden_state",
+            &g.last_hidden_state,
+            &io["last_hidden_state"],
+        );
+    }
+}
+
+#[test]
+fn grad_forward_matches_inference_and_hf_on_tiny_group() {
+    let dir = data("wav2vec2/tiny_group");
+    let cfg = Wav2Vec2Config::from_hf_json(dir.join("config.json")).unwrap();
+    let grad = Wav2Vec2Grad::from_tensors(&load("wav2vec2/tiny_group/model.safetensors"), "", &cfg)
+        .unwrap();
+    let inf = Wav2Vec2Model::from_pretrained_dir(&dir).unwrap();
+    let io = load("wav2vec2/tiny_group/fixture_io.safetensors");
+    compare(&grad, &inf, &io["input_values"], Some(&io));
+}
+
+#[test]
+fn grad_forward_matches_inference_on_face_audio_encoder_legacy_keys() {
+    let cfg = Wav2Vec2Config::from_hf_json(data("face/w2v_tiny_config.json")).unwrap();
+    let w = load("face/m1.weights.safetensors");
+    let grad = Wav2Vec2Grad::from_tensors(&w, "audio_encoder", &cfg).unwrap();
+    let vb = VarBuilder::from_tensors(w, DType::F32, &Device::Cpu);
+    let inf = Wav2Vec2Model::load(vb.pp("audio_encoder"), &cfg).unwrap();
+    let inputs = load("face/inputs.safetensors");
+    let audio = &inputs["audio"];
+    let audio = if audio.rank() == 1 {
+        audio.unsqueeze(0).unwrap()
+    } else {
+        audio.clone()
+    };
+    compare(&grad, &inf, &audio, None);
+}
+
+#[test]
+fn grad_3diface_order_matches_inference_and_pytorch_fixture() {
+    let cfg = Wav2Vec2Config::from_hf_json(data("face/w2v_tiny_config.json")).unwrap();
+    for tag in ["m1", "m12"] {
+        let w = load(&format!("face/{tag}.weights.safetensors"));
+        let grad = Wav2Vec2Grad::from_tensors(&w, "audio_encoder", &cfg).unwrap();
+        let vb = VarBuilder::from_tensors(w, DType::F32, &Device::Cpu);
+        let inf = Wav2Vec2Model::load(vb.pp("audio_encoder"), &cfg).unwrap();
+        let audio = load("face/inputs.safetensors")["audio"].clone();
+        let io = load(&format!("face/{tag}.io.safetensors"));
+        let f = io["w2v.interpolated"].dims()[1];
+        let g = grad.forward_3diface(&audio, f).unwrap();
+        let r = inf.forward_3diface(&audio, f).unwrap();
+        check(
+            "interpolated",
+            &g.cnn_features,
+            r.interpolated.as_ref().unwrap(),
+        );
+        check(
+            "fixture interpolated",
+            &g.cnn_features,
+            &io["w2v.interpolated"],
+        );
+        check("fixture projected", &g.projected, &io["w2v.projected"]);
+        for i in 0..g.hidden_states.len() {
+            check(
+                &format!("hidden_states.{i}"),
+                &g.hidden_states[i],
+                &r.hidden_states[i],
+            );
+            check(
+                &format!("fixture hidden_states.{i}"),
+                &g.hidden_states[i],
+                &io[&format!("w2v.hidden_states.{i}")],
+            );
+        }
+        check(
+            "last_hidden_state",
+            &g.last_hidden_state,
+            &io["w2v.last_hidden_state"],
+        );
+    }
+}
+
+fn tiny_cfg() -> Wav2Vec2Config {
+    Wav2Vec2Config {
+        hidden_size: 16,
+        num_hidden_layers: 2,
+        num_attention_heads: 2,
+        intermediate_size: 32,
+        conv_dim: vec![8, 8],
+        conv_kernel: vec![10, 3],
+        conv_stride: vec![5, 2],
+        num_feat_extract_layers: Some(2),
+        num_conv_pos_embeddings: 8,
+        num_conv_pos_embedding_groups: 2,
+        ..Wav2Vec2Config::base()
+    }
+}
+
+/// A fixed batch: two tones with labels that depend on which tone is on.
+fn fixed_batch(cfg: &Wav2Vec2Config) -> (Tensor, Tensor) {
+    let n = 1610;
+    let t = cfg.num_frames(n);
+    let mut audio = Vec::new();
+    let mut labels = Vec::new();
+    for b in 0..2 {
+        for i in 0..n {
+            let f = if (i / 400 + b) % 2 == 0 { 0.05 } else { 0.31 };
+            audio.push((i as f32 * f).sin() + 0.1 * ((i * 7919 % 101) as f32 / 101.0 - 0.5));
+        }
+        for j in 0..t {
+            labels.push((((j * 10 + 10) / 400 + b) % 2) as u32 * 7);
+        }
+    }
+    (
+        Tensor::from_vec(audio, (2, n), &Device::Cpu).unwrap(),
+        Tensor::from_vec(labels, (2, t), &Device::Cpu).unwrap(),
+    )
+}
+
+fn opts() -> OptimOptions {
+    OptimOptions {
+        lr: 3e-3,
+        warmup_steps: 1,
+        total_steps: 100,
+        ..OptimOptions::default()
+    }
+}
+
+#[test]
+fn gradients_reach_every_parameter_and_steps_lower_the_loss() {
+    let cfg = tiny_cfg();
+    let (a, l) = fixed_batch(&cfg);
+    let mut tr = EncoderTrainer::new(&cfg, opts(), 3).unwrap();
+    let loss = tr.loss(&a, &l, None).unwrap();
+    let grads = loss.backward().unwrap();
+    for (name, v) in tr.model.named_vars() {
+        let g = grads
+            .get(v.as_tensor())
+            .unwrap_or_else(|| panic!("no gradient for {name}"));
+        let n = g
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(n.is_finite() && n > 0.0, "{name}: gradient norm² {n}");
+    }
+    let (l0, _) = tr.step(&a, &l, None).unwrap();
+    let l1 = tr.loss(&a, &l, None).unwrap().to_scalar::<f32>().unwrap();
+    println!("loss before {l0:.5}, after one step {l1:.5}");
+    assert!(l1 < l0, "one step did not lower the loss: {l0} -> {l1}");
+    let mut last = l1;
+    for _ in 0..20 {
+        last = tr.step(&a, &l, None).unwrap().0;
+    }
+    println!("after 21 steps {last:.5}");
+    // The 3DiFACE order (interpolated frames) trains too.
+    let f = 100;
+    let lv: Vec<u32> = (0..2 * f)
+        .map(|i| ((i % f) * 160 / 400 + i / f) as u32 % 2 * 7)
+        .collect();
+    let lv = Tensor::from_vec(lv, (2, f), &Device::Cpu).unwrap();
+    let v0 = tr
+        .loss(&a, &lv, Some(f))
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    tr.step(&a, &lv, Some(f)).unwrap();
+    let v1 = tr
+        .loss(&a, &lv, Some(f))
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    println!("3DiFACE order: loss {v0:.5} -> {v1:.5}");
+    assert!(
+        v1 < v0,
+        "3DiFACE-order step did not lower the loss: {v0} -> {v1}"
+    );
+    assert!(last < 0.6 * l0, "loss {l0} -> {last} after 21 steps");
+}
+
+#[test]
+fn saved_weights_load_into_inference_model_with_identical_outputs() {
+    let cfg = tiny_cfg();
+    let (a, l) = fixed_batch(&cfg);
+    let mut tr = EncoderTrainer::new(&cfg, opts(), 5).unwrap();
+    for _ in 0..3 {
+        tr.step(&a, &l, None).unwrap();
+    }
+    let dir = std::env::temp_dir().join(format!("facecast_train_encoder_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        dir.join("config.json"),
+        serde_json::to_string(&hf_config_json(&cfg)).unwrap(),
+    )
+    .unwrap();
+    tr.model
+        .save(&dir.join("model.safetensors"), &tr.head_tensors())
+        .unwrap();
+    let inf = Wav2Vec2Model::from_pretrained_dir(&dir).unwrap();
+    let back = Wav2Vec2Config::from_hf_json(dir.join("config.json")).unwrap();
+    assert_eq!(back.conv_dim, cfg.conv_dim);
+    assert_eq!(back.hidden_size, cfg.hidden_size);
+    compare(&tr.model, &inf, &a, None);
+    let saved =
+        candle_core::safetensors::load(dir.join("model.safetensors"), &Device::Cpu).unwrap();
+    assert_eq!(saved["lm_head.weight"].dims(), &[PHONEMES.len(), 16]);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn training_is_deterministic_for_a_seed() {
+    let cfg = tiny_cfg();
+    let (a, l) = fixed_batch(&cfg);
+    let run = |seed: u64| {
+        let mut tr = EncoderTrainer::new(&cfg, opts(), seed).unwrap();
+        let losses: Vec<f32> = (0..3).map(|_| tr.step(&a, &l, None).unwrap().0).collect();
+        let t = tr.model.tensors("");
+        (losses, t)
+    };
+    let (l1, t1) = run(11);
+    let (l2, t2) = run(11);
+    let (l3, _) = run(12);
+    assert_eq!(l1, l2);
+    for (k, v) in &t1 {
+        assert_eq!(max_abs_diff(v, &t2[k]), 0.0, "{k} differs between runs");
+    }
+    assert_ne!(l1, l3, "a different seed gave the same losses");
+}
+
+#[test]
+fn frame_labels_take_the_phoneme_at_each_frame_centre() {
+    let cfg = small_config();
+    // Frame t's centre is at (320 t + 200) / 16000 s: 12.5 ms, 32.5 ms, 52.5 ms, ...
+    let spans = [(0, 0.0, 0.03), (7, 0.03, 0.05), (27, 0.05, 0.1)];
+    let labels = frame_labels(&spans, 1600, &cfg).unwrap();
+    assert_eq!(labels, vec![0, 7, 27, 27]);
+    // 3DiFACE order: 1600 samples -> 3 video frames at 30 fps, at CNN positions 0, 1.5, 3.
+    let v = interpolated_labels(&spans, 1600, 0.0, video_frames(1600, 30.0), &cfg).unwrap();
+    assert_eq!(v, vec![0, 7, 27]);
+    let v = interpolated_labels(&spans, 1600, 0.02, 3, &cfg).unwrap();
+    assert_eq!(v, vec![7, 27, 27]);
+    let gap = [(0, 0.0, 0.02), (7, 0.04, 0.1)];
+    let err = frame_labels(&gap, 1600, &cfg).unwrap_err().to_string();
+    assert!(err.contains("no phoneme covers"), "{err}");
+}
+
+#[test]
+fn unsupported_configs_are_refused_with_a_reason() {
+    let cfg = Wav2Vec2Config {
+        do_stable_layer_norm: true,
+        ..tiny_cfg()
+    };
+    let err = Wav2Vec2Grad::new_random(&cfg, 0).err().unwrap().to_string();
+    assert!(err.contains("do_stable_layer_norm"), "{err}");
+    let w = load("wav2vec2/tiny_group/model.safetensors");
+    let err = Wav2Vec2Grad::from_tensors(&w, "", &tiny_cfg())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("shape") || err.contains("conv"), "{err}");
+}
