@@ -89,7 +89,7 @@ fn offline_table(model: &Wav2Vec2Model, cfg: &Wav2Vec2Config, label: &str) -> f6
         let n = 16000 * secs;
         let audio = signal(n);
         let x = Tensor::from_vec(audio.clone(), (1, n), &Device::Cpu).expect("tensor");
-        let iters = if secs == 1 { 21 } else { 11 };
+        let iters = if secs == 1 { 11 } else { 5 };
         let full = time_ms(iters, || {
             model.forward(&x).expect("forward");
         });
@@ -153,10 +153,10 @@ fn main() {
         },
     );
 
-    println!("\n## stages of one 1 s forward (median over 11 runs, ms)");
+    println!("\n## stages of one 1 s forward (median over 5 runs, ms)");
     let audio = signal(16000);
     let mut runs: Vec<Vec<(&'static str, Duration)>> = Vec::new();
-    for _ in 0..13 {
+    for _ in 0..7 {
         runs.push(model.stage_timings(&audio).expect("stages"));
     }
     for (i, (name, _)) in runs[0].iter().enumerate() {
@@ -169,14 +169,14 @@ fn main() {
         println!("  {name:<24} {m:7.2}");
     }
 
-    println!("\n## streaming, 30 fps output, W = 2 s (60 frames), 20 s of audio pushed in hop-sized blocks");
+    println!("\n## streaming, 30 fps output, W = 2 s (60 frames), 10 s of audio pushed in hop-sized blocks");
     println!("| hop | ms per window (median) | cost per 1 s of audio | share of 2 cores |");
     println!("|---|---|---|---|");
-    let long = signal(16000 * 20);
+    let long = signal(16000 * 10);
     for hop_s in [0.25f64, 0.5] {
         let mut best = f64::INFINITY;
         let mut per_window = Vec::new();
-        for _ in 0..3 {
+        for _ in 0..2 {
             let mut st =
                 Wav2Vec2Stream::new(&model, StreamConfig::video30(2.0, hop_s)).expect("stream");
             let block = (hop_s * 16000.0) as usize;
@@ -188,7 +188,7 @@ fn main() {
                     per_window.push(t0.elapsed().as_secs_f64() * 1e3);
                 }
             }
-            best = best.min(t.elapsed().as_secs_f64() * 1e3 / 20.0);
+            best = best.min(t.elapsed().as_secs_f64() * 1e3 / 10.0);
         }
         println!(
             "| {hop_s} s | {:.1} (incl. the block's CNN) | {best:.0} ms | {:.0} % |",

@@ -119,6 +119,16 @@ fn tiny_stream_cnn_chunks_equal_offline_prefixes() {
         println!("{dir}: worst rel error of streamed CNN chunks {worst:.2e}");
         assert!(worst <= 1e-5, "{dir}: {worst}");
         assert_eq!(all.len(), 399 * 32);
+        // A hop longer than the clip: no window, and buffers are trimmed without running
+        // past the frames produced.
+        let (_, _, steps) = check_cnn_chunks(
+            &model,
+            &audio,
+            &[300],
+            exact_cfg(50, 1_000_000, FrameRate::Cnn),
+            3,
+        );
+        assert!(steps.iter().all(|s| s.windows.is_empty()));
     }
 }
 

@@ -273,6 +273,20 @@ mod blas {
         }
     }
 
+    extern "C" {
+        fn openblas_set_num_threads(n: i32);
+    }
+
+    /// Raw pointers that may cross to a rayon worker: the parts of one multiply read shared
+    /// inputs and write disjoint output blocks.
+    #[derive(Clone, Copy)]
+    struct SendPtr<T>(T);
+    // SAFETY: see the type's doc; the pointers outlive the rayon scope that uses them.
+    unsafe impl<T> Send for SendPtr<T> {}
+    unsafe impl<T> Sync for SendPtr<T> {}
+
+    static INIT: std::sync::Once = std::sync::Once::new();
+
     pub(super) fn try_sgemm(
         a: &MatRef<'_>,
         b: &MatRef<'_>,
@@ -289,26 +303,55 @@ mod blas {
         {
             return false;
         }
+        // One thread pool only: OpenBLAS runs single-threaded and large multiplies are
+        // split across the rayon workers (OpenBLAS's own idle threads spin and would
+        // compete with rayon for the two cores).
+        // SAFETY: plain setter, called once before any multiply.
+        INIT.call_once(|| unsafe { openblas_set_num_threads(1) });
         let ldc = c.rs.max(n);
-        // SAFETY: bounds were checked by the caller; BLAS reads a/b and writes c only
-        // inside the described views.
-        unsafe {
+        let pa = SendPtr(unsafe { a.data.as_ptr().add(a.offset) });
+        let pb = SendPtr(unsafe { b.data.as_ptr().add(b.offset) });
+        let pc = SendPtr(unsafe { c.data.as_mut_ptr().add(c.offset) });
+        // Moving to row m0 of a / column n0 of b.
+        let (a_step, b_step) = (a.rs, b.cs);
+        let beta = if accumulate { 1.0 } else { 0.0 };
+        // SAFETY: the sub-blocks lie inside the views the caller bounds-checked.
+        let call = move |m0: usize, m1: usize, n0: usize, n1: usize| unsafe {
+            let (pa, pb, pc) = (pa, pb, pc);
             cblas_sgemm(
                 ROW_MAJOR,
                 ta,
                 tb,
-                m as i32,
-                n as i32,
+                (m1 - m0) as i32,
+                (n1 - n0) as i32,
                 k as i32,
                 1.0,
-                a.data.as_ptr().add(a.offset),
+                pa.0.add(m0 * a_step),
                 lda as i32,
-                b.data.as_ptr().add(b.offset),
+                pb.0.add(n0 * b_step),
                 ldb as i32,
-                if accumulate { 1.0 } else { 0.0 },
-                c.data.as_mut_ptr().add(c.offset),
+                beta,
+                pc.0.add(m0 * ldc + n0),
                 ldc as i32,
             );
+        };
+        let threads = super::rayon_threads();
+        if threads < 2 || m * n * k < (1 << 20) {
+            call(0, m, 0, n);
+        } else if n >= 64 * threads || n >= m {
+            let chunk = n.div_ceil(threads).next_multiple_of(16);
+            rayon::scope(|s| {
+                for n0 in (0..n).step_by(chunk) {
+                    s.spawn(move |_| call(0, m, n0, (n0 + chunk).min(n)));
+                }
+            });
+        } else {
+            let chunk = m.div_ceil(threads);
+            rayon::scope(|s| {
+                for m0 in (0..m).step_by(chunk) {
+                    s.spawn(move |_| call(m0, (m0 + chunk).min(m), 0, n));
+                }
+            });
         }
         true
     }
@@ -331,6 +374,27 @@ mod tests {
             }
         }
         out
+    }
+
+    /// Large enough for the threaded paths (the OpenBLAS build splits by columns or rows).
+    #[test]
+    fn large_multiplies_match_naive() {
+        let data: Vec<f32> = (0..200_000)
+            .map(|i| ((i * 31 % 113) as f32 - 56.0) / 60.0)
+            .collect();
+        for (m, k, n) in [(130, 300, 70), (20, 200, 600), (300, 64, 300)] {
+            let a = MatRef::new(&data, m, k);
+            let b = MatRef::strided(&data, 11, k, n, 1, k);
+            let want = naive(&a, &b);
+            let mut c = vec![0f32; m * n];
+            sgemm(a, b, MatMut::new(&mut c, m, n), false);
+            for (x, y) in c.iter().zip(&want) {
+                assert!(
+                    (x - y).abs() < 1e-3 * (1.0 + y.abs()),
+                    "{m}x{k}x{n}: {x} vs {y}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -340,7 +340,10 @@ impl Wav2Vec2Stream {
     /// Drops frames no future window or interpolation can read.
     fn trim(&mut self) {
         let c = self.c;
-        let keep_out = self.next_emit.saturating_sub(self.cfg.window);
+        let keep_out = self
+            .next_emit
+            .saturating_sub(self.cfg.window)
+            .min(self.out_end);
         if keep_out > self.out_start + 256 {
             self.out.drain(..(keep_out - self.out_start) * c);
             self.out_start = keep_out;
