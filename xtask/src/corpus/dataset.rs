@@ -499,7 +499,6 @@ fn make_clip(
     );
     let rec = motion::recording(&mouth, &head.neck, &head.brow, meta)?;
 
-    let clips = out.join("clips");
     let wav_rel = format!("clips/{}.wav", plan.id);
     let motion_rel = format!("clips/{}.motion.json", plan.id);
     let phon_rel = format!("clips/{}.phonemes.json", plan.id);
@@ -589,7 +588,22 @@ fn make_clip(
             });
         }
     }
-    debug_assert!(clips.is_dir());
+    if plan.split == Split::Test && args.noisy_test {
+        for snr_db in [36.0, 24.0] {
+            let aug = Augmentation::Noise { snr_db, pink: 0.5 };
+            let (y, applied) = augment::apply(&samples, &aug, &mut rng);
+            let id = format!("{}-{}", plan.id, applied.tag());
+            let rel = format!("clips/{id}.wav");
+            audio::write_wav(&out.join(&rel), &y, SAMPLE_RATE)?;
+            entries.push(ClipEntry {
+                id,
+                audio: rel,
+                augmentation: Some(applied),
+                source: Some(plan.id.clone()),
+                ..entry.clone()
+            });
+        }
+    }
     Ok((entries, stats))
 }
 
@@ -770,6 +784,7 @@ pub fn build(args: &CorpusArgs) -> Result<String> {
             "sentences": args.sentences,
             "augment": args.augment,
             "holdout_share": args.holdout_share,
+            "noisy_test": args.noisy_test,
             "jaw_rad_per_open": JAW_RAD_PER_OPEN,
             "closed_lip_gap": CLOSED_GAP,
             "seconds": elapsed,

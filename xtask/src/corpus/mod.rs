@@ -56,6 +56,10 @@ pub struct CorpusArgs {
     /// Worker threads.
     #[arg(long, default_value_t = 2)]
     pub jobs: usize,
+    /// Also write noisy copies of the test clips (noise 36 dB and 24 dB below the speech, the
+    /// 3DiFACE noise-robustness levels) as extra `test` entries with an `augmentation` field.
+    #[arg(long)]
+    pub noisy_test: bool,
     /// Replace the contents of an existing output folder.
     #[arg(long)]
     pub overwrite: bool,
@@ -83,4 +87,44 @@ pub fn run(args: &CorpusArgs) -> Result<()> {
     let summary = dataset::build(args)?;
     println!("{summary}");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args() -> CorpusArgs {
+        CorpusArgs {
+            out: std::env::temp_dir().join("facecast-corpus-args-unused"),
+            sentences: 3,
+            augment: 2,
+            held_out: vec![],
+            holdout_share: 0.1,
+            words: PathBuf::from("/nonexistent/words"),
+            seed: 1,
+            jobs: 1,
+            noisy_test: false,
+            overwrite: false,
+        }
+    }
+
+    #[test]
+    fn bad_options_are_named_in_the_error() {
+        type Change = fn(&mut CorpusArgs);
+        let cases: [(Change, &str); 4] = [
+            (|a| a.sentences = 0, "--sentences"),
+            (|a| a.augment = 5, "--augment"),
+            (|a| a.holdout_share = 0.7, "--holdout-share"),
+            (|a| a.jobs = 0, "--jobs"),
+        ];
+        for (change, name) in cases {
+            let mut a = args();
+            change(&mut a);
+            let err = run(&a).unwrap_err().to_string();
+            assert!(err.contains(name), "{err}");
+        }
+        // A missing word list is reported with the package that provides it.
+        let err = format!("{:#}", run(&args()).unwrap_err());
+        assert!(err.contains("wamerican"), "{err}");
+    }
 }
