@@ -9,12 +9,12 @@ use facecast_runtime::train::diffusion_train::{
     finetune, train_model, Encoder, FinetuneConfig, TrainConfig,
 };
 
-fn parse_multi(s: &str) -> Result<Vec<usize>, String> {
+fn parse_multi(what: &str, s: &str) -> Result<Vec<usize>> {
     s.split(',')
         .map(|p| {
             p.trim()
                 .parse::<usize>()
-                .map_err(|e| format!("`{p}` in `{s}`: {e}"))
+                .with_context(|| format!("--{what}: `{p}` in `{s}` is not a count"))
         })
         .collect()
 }
@@ -47,10 +47,11 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 64)]
     pub ch: usize,
     /// Face channel multipliers, `1,2` (must be 1,2,4,…).
-    #[arg(long, default_value = "1,2", value_parser = parse_multi)]
-    pub ch_multi: Vec<usize>,
-    #[arg(long, default_value = "1,2", value_parser = parse_multi)]
-    pub head_ch_multi: Vec<usize>,
+    #[arg(long, default_value = "1,2")]
+    pub ch_multi: String,
+    /// Head channel multipliers, `1,2`.
+    #[arg(long, default_value = "1,2")]
+    pub head_ch_multi: String,
     /// Diffusion steps T (cosine schedule).
     #[arg(long, default_value_t = 500)]
     pub diffusion_steps: usize,
@@ -97,8 +98,8 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         lr: a.lr,
         diffusion_steps: a.diffusion_steps,
         ch: a.ch,
-        ch_multi: a.ch_multi,
-        head_ch_multi: a.head_ch_multi,
+        ch_multi: parse_multi("ch-multi", &a.ch_multi)?,
+        head_ch_multi: parse_multi("head-ch-multi", &a.head_ch_multi)?,
         window: a.window,
         head_window: a.head_window,
         checkpoint_every: a.checkpoint_every,
