@@ -68,7 +68,7 @@ fn common(m: &mut HashMap<String, Tensor>, cin: usize) {
     lin(m, "encoder.embed_timestep.time_embed.2", CH, CH, true);
 }
 
-fn face(ch_multi: &[usize]) -> FaceUnet {
+pub fn face(ch_multi: &[usize]) -> FaceUnet {
     let cfg = FaceUnetConfig {
         in_channel: V,
         out_channel: V,
@@ -138,7 +138,7 @@ fn face(ch_multi: &[usize]) -> FaceUnet {
     FaceUnet::load(&cfg, &WeightMap::new(m), &Device::Cpu).unwrap()
 }
 
-fn head(ch_multi: &[usize]) -> HeadUnet {
+pub fn head(ch_multi: &[usize]) -> HeadUnet {
     let cfg = HeadUnetConfig {
         in_channel: 4,
         out_channel: 3,

@@ -213,3 +213,45 @@ fn face_convert_with_args_yml_and_manifest_load() {
     assert!(err.contains("ch_multi"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The full chain as the authors run it: processor-normalised audio → the checkpoint's own
+/// wav2vec2 (3DiFACE order) → audio_feature_map → denoiser, cond / uncond / CFG.
+fn check_chain(tag: &str) {
+    use facecast_runtime::models::wav2vec2::Wav2Vec2Config;
+    let dev = Device::Cpu;
+    let w = WeightMap::new(load(&format!("face/{tag}.weights.safetensors")));
+    let model = FaceUnet::load(&config(tag, &w), &w, &dev).unwrap();
+    let w2v_cfg = Wav2Vec2Config::from_hf_json(data("face/w2v_tiny_config.json")).unwrap();
+    let w2v = model.load_audio_encoder(&w, &w2v_cfg, &dev).unwrap();
+    let inp = load("face/inputs.safetensors");
+    let io = load(&format!("face/{tag}.io.safetensors"));
+    let feat = model.encode_audio(&w2v, &inp["audio"], 32).unwrap();
+    let e_feat = max_abs(&feat, &io["audio_feat"]);
+    assert!(e_feat <= 2e-5, "{tag} audio_feat: {e_feat}");
+    let (c, u, g) = model
+        .forward_cfg(&inp["x_t"], 123, &feat, &inp["one_hot"], 0.5)
+        .unwrap();
+    let ec = max_abs(&c, &io["x0_cond"]);
+    let eu = max_abs(&u, &io["x0_uncond"]);
+    let eg = max_abs(&g, &io["x0_cfg_scale0.5"]);
+    println!(
+        "{tag} chain: audio_feat={e_feat:.3e} x0_cond={ec:.3e} x0_uncond={eu:.3e} cfg={eg:.3e}"
+    );
+    assert!(
+        ec <= 1e-5 && eu <= 1e-5 && eg <= 1e-5,
+        "{tag}: {ec} {eu} {eg}"
+    );
+    let mut bad = w2v_cfg.clone();
+    bad.hidden_size = 64;
+    assert!(model.load_audio_encoder(&w, &bad, &dev).is_err());
+}
+
+#[test]
+fn face_m1_audio_to_x0_chain_matches_pytorch() {
+    check_chain("m1");
+}
+
+#[test]
+fn face_m12_audio_to_x0_chain_matches_pytorch() {
+    check_chain("m12");
+}

@@ -185,6 +185,10 @@ fn append_flag(x: &Tensor) -> Result<Tensor> {
     Ok(Tensor::cat(&[x, &z], 2)?)
 }
 
+fn flat(t: &Tensor) -> Result<Vec<f32>> {
+    Ok(t.flatten_all()?.to_dtype(DType::F32)?.to_vec1::<f32>()?)
+}
+
 fn check_same(what: &str, a: &Tensor, b: &Tensor) -> Result<()> {
     if a.dims() != b.dims() {
         return Err(Error::InvalidInput(format!(
@@ -308,14 +312,28 @@ impl Sampler {
         match self.method {
             Method::Ancestral => {
                 let c = self.coefs(i)?;
-                let mean = (x0.affine(c.coef1 as f64, 0.0)? + x_t.affine(c.coef2 as f64, 0.0)?)?;
                 let std = if i == 0 {
                     0f32
                 } else {
                     (0.5f32 * c.log_variance).exp()
                 };
-                let sample = (&mean + noise.affine(std as f64, 0.0)?)?;
-                Ok((mean, sample, c.log_variance))
+                // One pass in f32, in the reference's operation order:
+                // mean = c1·x0 + c2·x_t, sample = mean + std·noise.
+                let (x0v, xtv, zv) = (flat(x0)?, flat(x_t)?, flat(noise)?);
+                let mut mean = Vec::with_capacity(xtv.len());
+                let mut sample = Vec::with_capacity(xtv.len());
+                for ((&a, &b), &z) in x0v.iter().zip(&xtv).zip(&zv) {
+                    let m = c.coef1 * a + c.coef2 * b;
+                    mean.push(m);
+                    sample.push(m + std * z);
+                }
+                let shape = x_t.dims();
+                let dev = x_t.device();
+                Ok((
+                    Tensor::from_vec(mean, shape, dev)?,
+                    Tensor::from_vec(sample, shape, dev)?,
+                    c.log_variance,
+                ))
             }
             Method::Ddim { eta } => {
                 let s = &self.schedule;

@@ -4,8 +4,13 @@
 //! Layer order, the row-major audio reshape and the key names follow
 //! shared/research/3diface-official.md §3; parity is proven by tests/face_parity.rs.
 
-use candle_core::{Device, Tensor};
+use std::collections::HashMap;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
+
+use super::wav2vec2::{Wav2Vec2Config, Wav2Vec2Model};
 
 use super::unet_blocks::{
     check_btc, check_frames, count_indexed, level_widths, Activation, FrameLinear, Infusion,
@@ -316,6 +321,52 @@ impl FaceUnet {
         self.audio_feature_map.forward(hidden)
     }
 
+    /// The checkpoint's own wav2vec2 (`audio_encoder.*`, fine-tuned with the face model, which is
+    /// why the authors use it rather than the stock weights). `cfg` is its architecture
+    /// (`Wav2Vec2Config::base()` for the released models); its width must match `audio_dim`.
+    pub fn load_audio_encoder(
+        &self,
+        w: &WeightMap,
+        cfg: &Wav2Vec2Config,
+        dev: &Device,
+    ) -> Result<Wav2Vec2Model> {
+        if cfg.hidden_size != self.cfg.audio_dim {
+            return Err(Error::Config(format!(
+                "wav2vec2 hidden size {} does not match the face model's audio_feature_map input {}",
+                cfg.hidden_size, self.cfg.audio_dim
+            )));
+        }
+        let prefix = "audio_encoder.";
+        let tensors: HashMap<String, Tensor> = w
+            .tensors()
+            .iter()
+            .filter_map(|(k, t)| k.strip_prefix(prefix).map(|s| (s.to_string(), t.clone())))
+            .collect();
+        if tensors.is_empty() {
+            return Err(Error::MissingTensor {
+                name: "audio_encoder.* (this face checkpoint has no embedded wav2vec2)".into(),
+            });
+        }
+        Wav2Vec2Model::load(VarBuilder::from_tensors(tensors, DType::F32, dev), cfg)
+    }
+
+    /// Audio → denoiser features, as the authors' `encode_audio`: wav2vec2 in 3DiFACE order
+    /// (CNN, interpolation to `frames`, projection, transformer), then `audio_feature_map`.
+    /// `audio`: `(B, samples)` processor-normalised 16 kHz. Deterministic: compute once per clip.
+    pub fn encode_audio(
+        &self,
+        w2v: &Wav2Vec2Model,
+        audio: &Tensor,
+        frames: usize,
+    ) -> Result<Tensor> {
+        let out = w2v.forward_3diface(audio, frames)?;
+        self.map_audio(&out.last_hidden_state.to_device(self.out_embed_device())?)
+    }
+
+    fn out_embed_device(&self) -> &Device {
+        self.audio_feature_map.device()
+    }
+
     /// x0 prediction. `x_t`: `(B, T, in_channel)`, `t`: one step index per batch item,
     /// `audio_feat`: `(B, T, ch)` (zeros for the unconditional branch), `one_hot`: `(B, classes)`.
     pub fn forward(
@@ -325,7 +376,7 @@ impl FaceUnet {
         audio_feat: &Tensor,
         one_hot: &Tensor,
     ) -> Result<Tensor> {
-        self.forward_impl(x_t, t, audio_feat, one_hot, None)
+        self.forward_impl(x_t, 1, t, audio_feat, one_hot, None)
     }
 
     /// As [`forward`](Self::forward), also returning the intermediate tensors.
@@ -337,7 +388,7 @@ impl FaceUnet {
         one_hot: &Tensor,
     ) -> Result<(Tensor, FaceTrace)> {
         let mut trace = FaceTrace::default();
-        let out = self.forward_impl(x_t, t, audio_feat, one_hot, Some(&mut trace))?;
+        let out = self.forward_impl(x_t, 1, t, audio_feat, one_hot, Some(&mut trace))?;
         Ok((out, trace))
     }
 
@@ -360,26 +411,39 @@ impl FaceUnet {
             Some(frames),
             self.cfg.ch,
         )?;
-        let x2 = Tensor::cat(&[x_t, x_t], 0)?;
         let a2 = Tensor::cat(&[audio_feat, &audio_feat.zeros_like()?], 0)?;
         let o2 = Tensor::cat(&[one_hot, one_hot], 0)?;
-        let out = self.forward(&x2, &[t, t], &a2, &o2)?;
-        let cond = out.narrow(0, 0, 1)?;
-        let uncond = out.narrow(0, 1, 1)?;
-        let guided = (&uncond + ((&cond - &uncond)? * scale)?)?;
-        Ok((cond, uncond, guided))
+        // Both branches see the same x_t, so its 1×1 input projection (the largest layer with
+        // the output projection) is computed once and shared by the batch of 2.
+        let out = self.forward_impl(x_t, 2, &[t, t], &a2, &o2, None)?;
+        // In f32 and in the wrapper's order: uncond + scale·(cond − uncond), one pass.
+        let v = out.flatten_all()?.to_vec1::<f32>()?;
+        let (c, u) = v.split_at(v.len() / 2);
+        let s = scale as f32;
+        let g: Vec<f32> = c.iter().zip(u).map(|(&c, &u)| u + s * (c - u)).collect();
+        let shape = x_t.dims();
+        let dev = x_t.device();
+        Ok((
+            Tensor::from_slice(c, shape, dev)?,
+            Tensor::from_slice(u, shape, dev)?,
+            Tensor::from_vec(g, shape, dev)?,
+        ))
     }
 
+    /// `x_t` has batch `B / repeat`; each of its items is used for `repeat` consecutive batch
+    /// items of the other inputs.
     fn forward_impl(
         &self,
         x_t: &Tensor,
+        repeat: usize,
         t: &[usize],
         audio_feat: &Tensor,
         one_hot: &Tensor,
         mut trace: Option<&mut FaceTrace>,
     ) -> Result<Tensor> {
         let cfg = &self.cfg;
-        let (b, frames) = check_btc("x_t", x_t, None, None, cfg.in_channel)?;
+        let (b0, frames) = check_btc("x_t", x_t, None, None, cfg.in_channel)?;
+        let b = b0 * repeat;
         check_btc("audio features", audio_feat, Some(b), Some(frames), cfg.ch)?;
         check_frames(frames, cfg.levels())?;
         if t.len() != b {
@@ -403,6 +467,14 @@ impl FaceUnet {
             .transpose(1, 2)?
             .contiguous()?
             .silu()?;
+        let x = if repeat > 1 {
+            let (_, c, _) = x.dims3()?;
+            x.unsqueeze(1)?
+                .broadcast_as((b0, repeat, c, frames))?
+                .reshape((b, c, frames))?
+        } else {
+            x
+        };
         if let Some(tr) = trace.as_deref_mut() {
             tr.enc_in_embed = Some(x.clone());
         }

@@ -692,6 +692,10 @@ impl FrameLinear {
         })
     }
 
+    pub fn device(&self) -> &Device {
+        self.weight_t.device()
+    }
+
     pub fn out_dim(&self) -> usize {
         self.weight_t.dim(1).unwrap_or(0)
     }
