@@ -7,6 +7,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
 mod corpus;
+mod eval;
 
 #[derive(Parser)]
 #[command(name = "xtask", about = "facecast developer tasks")]
@@ -34,6 +35,9 @@ enum Task {
     /// Build the synthetic training corpus: speech with exact phoneme timings and procedural
     /// motion targets (see DATASET.md).
     Corpus(corpus::CorpusArgs),
+    /// Measure a trained model on a dataset split (jawOpen correlation vs an energy baseline,
+    /// lip closure on p/b/m), rendering with the facecast binary.
+    Eval(eval::EvalArgs),
 }
 
 fn main() -> Result<()> {
@@ -45,6 +49,7 @@ fn main() -> Result<()> {
             out,
         } => speech(&text, &voice, rate, &out),
         Task::Corpus(args) => corpus::run(&args),
+        Task::Eval(args) => eval::run(&args),
     }
 }
 
