@@ -6,6 +6,8 @@ set -euo pipefail
 PACKAGES=(
   build-essential pkg-config # C toolchain for -sys crates
   espeak-ng                  # speech for the demo clip, the corpus and the streaming tests
+  festival festvox-kallpc16k festvox-kdlpc16k festvox-us-slt-hts  # corpus voices (exact Segment timings)
+  wamerican                  # the corpus' word list
   liblo-tools                # oscdump: an independent OSC decoder the protocol tests compare against
   libasound2-dev             # ALSA capture (cpal)
   libjack-jackd2-dev jackd2  # JACK capture; the live test runs a JACK server with the dummy backend

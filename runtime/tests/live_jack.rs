@@ -132,3 +132,75 @@ fn live_jack_input_streams_frames_over_osc() {
         "the speech was not played"
     );
 }
+
+#[test]
+fn a_vanishing_device_stops_cleanly_and_keeps_the_frames() {
+    // A JACK server of our own, so killing it does not disturb the other tests.
+    let name = format!("facecast_vanish_{}", std::process::id());
+    let mut server = Command::new("jackd")
+        .args([
+            "-n",
+            &name,
+            "--no-realtime",
+            "-d",
+            "dummy",
+            "-r",
+            "44100",
+            "-p",
+            "256",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("jackd (Debian package jackd2) is needed for this test");
+    let ok = Command::new("jack_wait")
+        .args(["-s", &name, "-w", "-t", "10"])
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(ok.success(), "the test's JACK server did not start");
+    let (bundle, _) = model_dir("vanish");
+    let dir = bundle.parent().unwrap().to_path_buf();
+    let (rec, stats) = (dir.join("v.json"), dir.join("v-stats.json"));
+    let child = Command::new(env!("CARGO_BIN_EXE_facecast"))
+        .args([
+            "live",
+            "--host",
+            "jack",
+            "--quiet",
+            "--model",
+            bundle.to_str().unwrap(),
+        ])
+        .args([
+            "--record",
+            rec.to_str().unwrap(),
+            "--stats",
+            stats.to_str().unwrap(),
+        ])
+        .env("JACK_NO_START_SERVER", "1")
+        .env("JACK_DEFAULT_SERVER", &name)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(3));
+    server.kill().unwrap();
+    let _ = server.wait();
+    let t0 = Instant::now();
+    let output = child.wait_with_output().unwrap();
+    assert!(
+        t0.elapsed() < Duration::from_secs(10),
+        "facecast did not stop after the device vanished"
+    );
+    let err = String::from_utf8_lossy(&output.stderr);
+    assert!(err.contains("stopped:") && err.contains("JACK"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let recorded = Recording::load(&rec).unwrap();
+    assert!(
+        recorded.frames().len() >= 30,
+        "frames before the loss were kept: {}",
+        recorded.frames().len()
+    );
+    let st: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    assert!(st["stopped_by"].as_str().unwrap().contains("JACK"), "{st}");
+}
