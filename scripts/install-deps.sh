@@ -29,6 +29,13 @@ if [ ${#missing[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q --no-install-recommends "${missing[@]}"
 fi
 
+# python-osc: a second independent OSC decoder for the protocol tests (PyPI; test-only).
+if command -v python3 >/dev/null && ! python3 -c "import pythonosc" 2>/dev/null; then
+  python3 -m pip install --quiet python-osc 2>/dev/null \
+    || python3 -m pip install --quiet --break-system-packages python-osc \
+    || echo "note: python-osc not installed; its protocol test will say it skipped"
+fi
+
 if ! command -v cargo >/dev/null; then
   echo "error: cargo not found. Install Rust (stable) with rustup: https://rustup.rs" >&2
   exit 1
