@@ -30,7 +30,8 @@ pub enum Error {
     /// A recording (JSON or CSV) that cannot be read; `location` names the line/field or JSON path.
     #[error("recording {location}: {message}")]
     Recording {
-        /// Where: `line 3 column 5 \`jaw.y\``, `frames[12]`, `header`, a path.
+        /// Where: a line and column (and the CSV column name), a frame position such as
+        /// `frames[12]`, `header`, or a file path.
         location: String,
         /// What was wrong.
         message: String,
