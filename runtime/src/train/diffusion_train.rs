@@ -439,8 +439,8 @@ pub enum Part {
 
 fn step_rng(seed: u64, part: Part, step: usize) -> ChaCha8Rng {
     let tag = match part {
-        Part::Face => 0x0066_6163_65u64,
-        Part::Head => 0x0068_6561_64u64,
+        Part::Face => 0x0000_6661_6365_u64,
+        Part::Head => 0x0000_6865_6164_u64,
     };
     let mut r = ChaCha8Rng::seed_from_u64(seed ^ tag.rotate_left(17));
     r.set_stream(step as u64);
@@ -611,7 +611,7 @@ pub fn validation_batches(
         .filter(|&i| prep.val[i].frames >= window)
         .take(256)
         .collect();
-    let mut rng = step_rng(cfg.seed ^ 0x7661_6c, part, 0);
+    let mut rng = step_rng(cfg.seed ^ 0x0076_616c, part, 0);
     let n = clips.len();
     let mut out = Vec::new();
     for (bi, chunk) in clips.chunks(cfg.batch.max(1)).enumerate() {
@@ -1096,6 +1096,15 @@ where
     Ok(true)
 }
 
+/// The head part of a model folder: configuration, tensors, pose mean and std, diffusion.
+pub type HeadPart<'a> = (
+    &'a HeadUnetConfig,
+    HashMap<String, Tensor>,
+    [f32; 3],
+    [f32; 3],
+    DiffusionConfig,
+);
+
 /// Writes a complete model folder: `face/` and `head/` (manifest + safetensors, the encoder
 /// embedded as `audio_encoder.*`), the encoder's `config.json`, the face template and
 /// `holistic.json`.
@@ -1108,13 +1117,7 @@ pub fn write_model(
     face_diffusion: DiffusionConfig,
     face_layout: &Layout,
     face_template: &[f32],
-    head: Option<(
-        &HeadUnetConfig,
-        HashMap<String, Tensor>,
-        [f32; 3],
-        [f32; 3],
-        DiffusionConfig,
-    )>,
+    head: Option<HeadPart>,
     identity: usize,
     description: String,
 ) -> Result<PathBuf> {
