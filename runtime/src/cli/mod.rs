@@ -3,8 +3,8 @@
 pub mod bundle;
 pub mod convert;
 pub mod model_args;
-pub mod plot;
 pub mod monitor;
+pub mod plot;
 pub mod render;
 pub mod stream;
 pub mod train;
