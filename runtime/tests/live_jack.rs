@@ -19,7 +19,7 @@ fn live_jack_input_streams_frames_over_osc() {
     let (client, _) =
         jack::Client::new("facecast_test_player", jack::ClientOptions::NO_START_SERVER)
             .expect("no JACK server: start one (scripts/test.sh starts `jackd -d dummy`)");
-    let rate = client.sample_rate() as u32;
+    let rate = client.sample_rate();
     let (bundle, wav) = model_dir("jack");
     let dir = bundle.parent().unwrap().to_path_buf();
 

@@ -169,7 +169,7 @@ fn render_is_seeded_keeps_edits_and_covers_every_frame() {
 
     // Edit: keep frames 0-19 and 50-65 of the face, head keyframes every 10 frames.
     let keep = Keep {
-        face: (0..frames).map(|f| f < 20 || f >= 50).collect(),
+        face: (0..frames).map(|f| !(20..50).contains(&f)).collect(),
         head: (0..frames).map(|f| f % 10 == 0).collect(),
     };
     let e = render(
