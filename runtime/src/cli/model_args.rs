@@ -20,8 +20,9 @@ pub struct ModelArgs {
     #[arg(long)]
     pub guidance: Option<f64>,
     /// Diffusion steps: `full` (all T, as the authors), `N` (respaced to N steps), `ddimN`.
-    #[arg(long, default_value = "full")]
-    pub steps: String,
+    /// Default: `full` offline; the preset's count when streaming.
+    #[arg(long)]
+    pub steps: Option<String>,
     /// DDIM eta (with `--steps ddimN`): 0 = deterministic, 1 = as noisy as DDPM.
     #[arg(long, default_value_t = 0.0)]
     pub eta: f64,
@@ -82,11 +83,13 @@ impl ModelArgs {
         )
     }
 
-    pub fn load(&self) -> Result<Holistic> {
+    /// Loads the model; `default_steps` applies when `--steps` was not given.
+    pub fn load(&self, default_steps: &str) -> Result<Holistic> {
         let path = self.bundle_path()?;
         let bundle = facecast_runtime::synth::Bundle::read(&path)?;
+        let steps = self.steps.as_deref().unwrap_or(default_steps);
         let opts = SynthOptions {
-            sampling: parse_steps(&self.steps, self.eta)?,
+            sampling: parse_steps(steps, self.eta)?,
             guidance: self.guidance.unwrap_or(bundle.guidance),
             seed: self.seed,
             identity: self.identity.unwrap_or(bundle.identity),

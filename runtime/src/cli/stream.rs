@@ -145,7 +145,8 @@ fn run_engine(
     m: &ModelArgs,
     stop: &AtomicBool,
 ) -> Result<StreamStats> {
-    let synth = m.load()?;
+    let preset: Preset = o.preset.parse()?;
+    let synth = m.load(&preset.steps().to_string())?;
     let model = StreamingSynth::new(synth, FeatureOptions::default())?;
     let plan = plan(o, model.frame_multiple())?;
     let layout = model.layout();

@@ -43,6 +43,15 @@ impl Preset {
         }
     }
 
+    /// Diffusion steps (respaced) the preset samples with unless told otherwise.
+    pub fn steps(self) -> usize {
+        match self {
+            Preset::Quality => 25,
+            Preset::Balanced => 10,
+            Preset::LowLatency => 5,
+        }
+    }
+
     /// (context, hop, lookahead) in frames before rounding to the model's multiple.
     pub fn frames(self) -> (usize, usize, usize) {
         match self {
