@@ -167,9 +167,16 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         "{err}"
     );
     assert!(!err.contains("panicked"), "{err}");
+    // Without --model the repository's default model is used; the missing file is named.
     let out = Command::new(env!("CARGO_BIN_EXE_facecast"))
-        .args(["render", "x.wav", "-o", "/dev/null"])
+        .args(["render", "missing.wav", "-o", "/dev/null"])
+        .env_remove("RUST_BACKTRACE")
         .output()
         .unwrap();
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--model"));
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("missing.wav") && !err.contains("panicked"),
+        "{err}"
+    );
 }

@@ -91,12 +91,7 @@ impl Holistic {
             )));
         };
         let w2v_cfg = Wav2Vec2Config::from_hf_json(Bundle::resolve(bundle_path, &b.audio_encoder))?;
-        let vb = candle_nn::VarBuilder::from_tensors(
-            weights.tensors().clone(),
-            candle_core::DType::F32,
-            &dev,
-        );
-        let w2v = Wav2Vec2Model::load(vb.pp("audio_encoder"), &w2v_cfg)?;
+        let w2v = unet.load_audio_encoder(&weights, &w2v_cfg, &dev)?;
         let out = unet.config().out_channel;
         if b.face_layout.len() != out {
             return Err(Error::Config(format!(
@@ -264,8 +259,7 @@ impl Holistic {
     /// As [`Self::clip_features`] for audio already normalised.
     pub fn clip_features_normalised(&self, x: &[f32], frames: usize) -> Result<Tensor> {
         let t = Tensor::from_vec(x.to_vec(), (1, x.len()), &self.dev)?;
-        let h = self.face.w2v.forward_3diface(&t, frames)?;
-        self.map_audio(&h.last_hidden_state)
+        self.face.unet.encode_audio(&self.face.w2v, &t, frames)
     }
 
     /// Fills one window of `frames` frames (a multiple of [`Self::frame_multiple`]).
