@@ -228,7 +228,7 @@ impl Wav2Vec2Config {
             ));
         }
         if self.add_adapter {
-            return bad("add_adapter = true (adapter layers are not implemented)".into());
+            return bad("add_adapter = true (adapter layers are not supported)".into());
         }
         if self.layer_norm_eps.is_nan() || self.layer_norm_eps <= 0.0 {
             return bad(format!(
