@@ -207,67 +207,28 @@ pub fn open(opts: &LiveOptions) -> Result<LiveInput> {
 
     let select = opts.channels;
     let timeout = Some(Duration::from_secs(3));
+    // One monomorphised callback per sample format the device may deliver.
+    macro_rules! open_as {
+        ($t:ty) => {
+            build::<$t>(
+                &device,
+                config,
+                channels,
+                select,
+                producer,
+                counters.clone(),
+                on_error,
+                timeout,
+            )
+        };
+    }
     let stream = match default.sample_format() {
-        cpal::SampleFormat::F32 => build::<f32>(
-            &device,
-            config,
-            channels,
-            select,
-            producer,
-            counters.clone(),
-            on_error,
-            timeout,
-        ),
-        cpal::SampleFormat::I16 => build::<i16>(
-            &device,
-            config,
-            channels,
-            select,
-            producer,
-            counters.clone(),
-            on_error,
-            timeout,
-        ),
-        cpal::SampleFormat::I32 => build::<i32>(
-            &device,
-            config,
-            channels,
-            select,
-            producer,
-            counters.clone(),
-            on_error,
-            timeout,
-        ),
-        cpal::SampleFormat::U16 => build::<u16>(
-            &device,
-            config,
-            channels,
-            select,
-            producer,
-            counters.clone(),
-            on_error,
-            timeout,
-        ),
-        cpal::SampleFormat::U8 => build::<u8>(
-            &device,
-            config,
-            channels,
-            select,
-            producer,
-            counters.clone(),
-            on_error,
-            timeout,
-        ),
-        cpal::SampleFormat::F64 => build::<f64>(
-            &device,
-            config,
-            channels,
-            select,
-            producer,
-            counters.clone(),
-            on_error,
-            timeout,
-        ),
+        cpal::SampleFormat::F32 => open_as!(f32),
+        cpal::SampleFormat::I16 => open_as!(i16),
+        cpal::SampleFormat::I32 => open_as!(i32),
+        cpal::SampleFormat::U16 => open_as!(u16),
+        cpal::SampleFormat::U8 => open_as!(u8),
+        cpal::SampleFormat::F64 => open_as!(f64),
         other => {
             return Err(Error::InvalidInput(format!(
                 "{label} delivers {other:?} samples, which facecast does not read"
