@@ -227,9 +227,9 @@ fn face_step_ms(model: &FaceUnet, frames: usize, iters: usize) -> f64 {
     oh[2] = 1.0;
     let oh = Tensor::from_vec(oh, (1, 8), &dev).unwrap();
     time_ms(iters, || {
-        let (_, _, g) = model.forward_cfg(&x, 250, &a, &oh, 0.5).unwrap();
+        let g = model.forward_guided(&x, 250, &a, &oh, 0.5).unwrap();
         let z = noise.sample(&[1, frames, V], &dev).unwrap();
-        s.face_step(250, &x, &g, None, &z).unwrap();
+        s.face_next(250, &x, &g, None, &z).unwrap();
     })
 }
 
@@ -262,7 +262,7 @@ fn holistic_s(
     let mut noise = UniformNoise::new(3, 0.02);
     let t = Instant::now();
     s.sample_face(
-        |x, t| Ok(face.forward_cfg(x, t, &a, &oh, 0.5)?.2),
+        |x, t| face.forward_guided(x, t, &a, &oh, 0.5),
         &[1, frames, V],
         None,
         &mut noise,
@@ -412,9 +412,14 @@ fn main() {
             },
         ),
     ] {
-        let (s, n) = holistic_s(&f12, &h4, frames, &sampling);
+        // Median of 3 whole runs: one run is at the mercy of whatever else the machine does.
+        let runs: Vec<(f64, usize)> = (0..3)
+            .map(|_| holistic_s(&f12, &h4, frames, &sampling))
+            .collect();
+        let n = runs[0].1;
+        let s = median(runs.into_iter().map(|r| r.0).collect());
         println!(
-            "  T=32 {label:<34} {n:>3} steps: {s:7.3} s wall for {secs:.3} s of motion = {:.3} s per s",
+            "  T=32 {label:<34} {n:>3} steps: {s:7.3} s wall (median of 3) for {secs:.3} s of motion = {:.3} s per s",
             s / secs
         );
     }

@@ -138,6 +138,24 @@ fn face_trace(name: &str) {
         );
         errs.check("mean", &st.mean, &idx(&tr["steps.mean"], k), STEP_TOL);
         errs.check("sample", &st.sample, &idx(&tr["steps.sample"], k), STEP_TOL);
+        // The sampling fast paths: guided x0 mixed before the output projection, fused step.
+        let g2 = model
+            .forward_guided(&x_t, t as usize, feat, one_hot, scale)
+            .unwrap();
+        errs.check(
+            "forward_guided",
+            &g2,
+            &idx(&tr["steps.model_x0_cfg"], k),
+            STEP_TOL,
+        );
+        let next = sampler
+            .face_next(i, &x_t, &g, inpaint.as_ref(), &idx(&tr["noise.steps"], k))
+            .unwrap();
+        assert_eq!(
+            next.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            st.sample.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            "{name} step {k}: face_next differs from face_step"
+        );
         assert!(
             (st.log_variance - lv[k]).abs() <= 1e-6,
             "log_variance step {k}"
@@ -150,7 +168,7 @@ fn face_trace(name: &str) {
     let shape = tr["noise.x_T"].dims().to_vec();
     let out = sampler
         .sample_face(
-            |x, t| Ok(model.forward_cfg(x, t, feat, one_hot, scale)?.2),
+            |x, t| model.forward_guided(x, t, feat, one_hot, scale),
             &shape,
             inpaint.as_ref(),
             &mut noise,

@@ -185,6 +185,42 @@ fn append_flag(x: &Tensor) -> Result<Tensor> {
     Ok(Tensor::cat(&[x, &z], 2)?)
 }
 
+/// A tensor's values in row-major order, read in place from its CPU storage when it is a
+/// contiguous tensor of that type (the usual case), else from a converted copy.
+enum Values<'a, T> {
+    // candle's storage read guard (a lock_api type), held while the slice is in use.
+    Borrowed(
+        Box<dyn std::ops::Deref<Target = candle_core::Storage> + 'a>,
+        usize,
+        usize,
+    ),
+    Owned(Vec<T>),
+}
+
+impl<T: candle_core::WithDType> Values<'_, T> {
+    fn of(t: &Tensor) -> Result<Values<'_, T>> {
+        if t.dtype() == T::DTYPE && t.device().is_cpu() {
+            let (storage, layout) = t.storage_and_layout();
+            if let Some((a, b)) = layout.contiguous_offsets() {
+                return Ok(Values::Borrowed(Box::new(storage), a, b));
+            }
+        }
+        Ok(Values::Owned(
+            t.flatten_all()?.to_dtype(T::DTYPE)?.to_vec1::<T>()?,
+        ))
+    }
+
+    fn as_slice(&self) -> Result<&[T]> {
+        match self {
+            Values::Borrowed(g, a, b) => match &***g {
+                candle_core::Storage::Cpu(c) => Ok(&T::cpu_storage_as_slice(c)?[*a..*b]),
+                _ => Err(Error::InvalidInput("tensor is not on the CPU".into())),
+            },
+            Values::Owned(v) => Ok(v),
+        }
+    }
+}
+
 fn flat(t: &Tensor) -> Result<Vec<f32>> {
     Ok(t.flatten_all()?.to_dtype(DType::F32)?.to_vec1::<f32>()?)
 }
@@ -384,6 +420,58 @@ impl Sampler {
         })
     }
 
+    /// The next sample of [`face_step`](Self::face_step) alone (bit-identical to its `sample`).
+    /// For the ancestral loop, in-painting, clamp and posterior are one pass over the inputs'
+    /// storage, without the copies and the intermediate tensors the step's other outputs need.
+    pub fn face_next(
+        &self,
+        i: usize,
+        x_t: &Tensor,
+        model_x0: &Tensor,
+        inpaint: Option<&FaceInpaint>,
+        noise: &Tensor,
+    ) -> Result<Tensor> {
+        if self.method != Method::Ancestral {
+            return Ok(self.face_step(i, x_t, model_x0, inpaint, noise)?.sample);
+        }
+        check_same("model output", model_x0, x_t)?;
+        check_same("noise", noise, x_t)?;
+        if let Some(ip) = inpaint {
+            check_same("in-painting motion", &ip.motion, x_t)?;
+        }
+        let c = self.coefs(i)?;
+        let std = if i == 0 {
+            0f32
+        } else {
+            (0.5f32 * c.log_variance).exp()
+        };
+        let clip = self.clip_denoised;
+        let (x0, xt, z) = (
+            Values::<f32>::of(model_x0)?,
+            Values::<f32>::of(x_t)?,
+            Values::<f32>::of(noise)?,
+        );
+        let (x0, xt, z) = (x0.as_slice()?, xt.as_slice()?, z.as_slice()?);
+        let known = match inpaint {
+            Some(ip) => Some((Values::<u8>::of(&ip.mask)?, Values::<f32>::of(&ip.motion)?)),
+            None => None,
+        };
+        let known = match &known {
+            Some((m, v)) => Some((m.as_slice()?, v.as_slice()?)),
+            None => None,
+        };
+        let mut out = Vec::with_capacity(xt.len());
+        for (k, ((&a, &b), &z)) in x0.iter().zip(xt.iter()).zip(z.iter()).enumerate() {
+            let a = match known {
+                Some((m, v)) if m[k] != 0 => v[k],
+                _ => a,
+            };
+            let a = if clip { a.clamp(-1.0, 1.0) } else { a };
+            out.push(c.coef1 * a + c.coef2 * b + std * z);
+        }
+        Ok(Tensor::from_vec(out, x_t.dims(), x_t.device())?)
+    }
+
     /// The whole face loop. `denoise(x_t, model_t)` returns the (CFG) x0 prediction.
     /// Returns the final sample (displacements; add the template for vertices).
     pub fn sample_face<F>(
@@ -404,7 +492,7 @@ impl Sampler {
             let model_t = self.timestep_map[i];
             let x0 = denoise(&x, model_t)?;
             let z = noise.sample(shape, dev)?;
-            x = self.face_step(i, &x, &x0, inpaint, &z)?.sample;
+            x = self.face_next(i, &x, &x0, inpaint, &z)?;
             if let Some(p) = progress.as_deref_mut() {
                 p(k + 1, n);
             }

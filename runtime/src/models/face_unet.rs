@@ -376,7 +376,8 @@ impl FaceUnet {
         audio_feat: &Tensor,
         one_hot: &Tensor,
     ) -> Result<Tensor> {
-        self.forward_impl(x_t, 1, t, audio_feat, one_hot, None)
+        self.out_embed
+            .forward(&self.hidden_impl(x_t, 1, t, audio_feat, one_hot, None)?)
     }
 
     /// As [`forward`](Self::forward), also returning the intermediate tensors.
@@ -388,7 +389,8 @@ impl FaceUnet {
         one_hot: &Tensor,
     ) -> Result<(Tensor, FaceTrace)> {
         let mut trace = FaceTrace::default();
-        let out = self.forward_impl(x_t, 1, t, audio_feat, one_hot, Some(&mut trace))?;
+        let hidden = self.hidden_impl(x_t, 1, t, audio_feat, one_hot, Some(&mut trace))?;
+        let out = self.out_embed.forward(&hidden)?;
         Ok((out, trace))
     }
 
@@ -415,7 +417,9 @@ impl FaceUnet {
         let o2 = Tensor::cat(&[one_hot, one_hot], 0)?;
         // Both branches see the same x_t, so its 1×1 input projection (the largest layer with
         // the output projection) is computed once and shared by the batch of 2.
-        let out = self.forward_impl(x_t, 2, &[t, t], &a2, &o2, None)?;
+        let out = self
+            .out_embed
+            .forward(&self.hidden_impl(x_t, 2, &[t, t], &a2, &o2, None)?)?;
         // In f32 and in the wrapper's order: uncond + scale·(cond − uncond), one pass.
         let v = out.flatten_all()?.to_vec1::<f32>()?;
         let (c, u) = v.split_at(v.len() / 2);
@@ -430,9 +434,38 @@ impl FaceUnet {
         ))
     }
 
+    /// The guided x0 of [`forward_cfg`](Self::forward_cfg) alone, for sampling. The output
+    /// projection is affine, so `uncond + scale·(cond − uncond)` is taken on the `ch`-wide hidden
+    /// state before it: one projection instead of two and no pass over the two full outputs.
+    /// Equal to `forward_cfg(..).2` up to f32 rounding (the order of the sums differs).
+    pub fn forward_guided(
+        &self,
+        x_t: &Tensor,
+        t: usize,
+        audio_feat: &Tensor,
+        one_hot: &Tensor,
+        scale: f64,
+    ) -> Result<Tensor> {
+        let (b, frames) = check_btc("x_t", x_t, Some(1), None, self.cfg.in_channel)?;
+        check_btc(
+            "audio features",
+            audio_feat,
+            Some(b),
+            Some(frames),
+            self.cfg.ch,
+        )?;
+        let a2 = Tensor::cat(&[audio_feat, &audio_feat.zeros_like()?], 0)?;
+        let o2 = Tensor::cat(&[one_hot, one_hot], 0)?;
+        let h = self.hidden_impl(x_t, 2, &[t, t], &a2, &o2, None)?;
+        let (c, u) = (h.narrow(0, 0, 1)?, h.narrow(0, 1, 1)?);
+        let g = (&u + ((c - &u)? * scale)?)?;
+        self.out_embed.forward(&g)
+    }
+
     /// `x_t` has batch `B / repeat`; each of its items is used for `repeat` consecutive batch
     /// items of the other inputs.
-    fn forward_impl(
+    /// Everything before the output projection: `(B, T, ch)`.
+    fn hidden_impl(
         &self,
         x_t: &Tensor,
         repeat: usize,
@@ -504,6 +537,6 @@ impl FaceUnet {
         if let Some(tr) = trace {
             tr.dec_pre_out = Some(x.clone());
         }
-        self.out_embed.forward(&x)
+        Ok(x)
     }
 }

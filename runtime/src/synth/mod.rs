@@ -336,7 +336,7 @@ impl Holistic {
                 if (s - 1.0).abs() < f64::EPSILON {
                     unet.forward(x, &[t], feat, &one_hot)
                 } else {
-                    Ok(unet.forward_cfg(x, t, feat, &one_hot, s)?.2)
+                    unet.forward_guided(x, t, feat, &one_hot, s)
                 }
             },
             &[1, frames, fc],
