@@ -14,6 +14,7 @@ use facecast_runtime::diffusion::{
 };
 use facecast_runtime::models::face_unet::{FaceUnet, FaceUnetConfig};
 use facecast_runtime::models::head_unet::{HeadUnet, HeadUnetConfig};
+use facecast_runtime::models::random_unet::{random_face_checkpoint, random_head_checkpoint};
 use facecast_runtime::models::unet_blocks::{Activation, PaddingMode, WeightMap};
 
 const V: usize = 15069;
@@ -43,31 +44,6 @@ fn rand(shape: &[usize], scale: f64) -> Tensor {
     (Tensor::randn(0f32, 1f32, shape, &Device::Cpu).unwrap() * scale).unwrap()
 }
 
-fn conv(m: &mut HashMap<String, Tensor>, p: &str, o: usize, i: usize, k: usize) {
-    m.insert(
-        format!("{p}.weight"),
-        rand(&[o, i, k], 1.0 / ((i * k) as f64).sqrt()),
-    );
-    m.insert(format!("{p}.bias"), rand(&[o], 0.01));
-}
-
-fn lin(m: &mut HashMap<String, Tensor>, p: &str, o: usize, i: usize, bias: bool) {
-    m.insert(
-        format!("{p}.weight"),
-        rand(&[o, i], 1.0 / (i as f64).sqrt()),
-    );
-    if bias {
-        m.insert(format!("{p}.bias"), rand(&[o], 0.01));
-    }
-}
-
-fn common(m: &mut HashMap<String, Tensor>, cin: usize) {
-    conv(m, "encoder.in_embed.0", CH, cin, 1);
-    m.insert("encoder.PPE.pe".into(), rand(&[5000, 1, CH], 1.0));
-    lin(m, "encoder.embed_timestep.time_embed.0", CH, CH, true);
-    lin(m, "encoder.embed_timestep.time_embed.2", CH, CH, true);
-}
-
 pub fn face(ch_multi: &[usize]) -> FaceUnet {
     let cfg = FaceUnetConfig {
         in_channel: V,
@@ -80,62 +56,8 @@ pub fn face(ch_multi: &[usize]) -> FaceUnet {
         num_identity_classes: 8,
         audio_dim: 768,
     };
-    let mut m = HashMap::new();
-    common(&mut m, V);
-    conv(&mut m, "encoder.in_infuse.0", CH, 2 * CH, 3);
-    let w: Vec<usize> = ch_multi.iter().map(|x| x * CH).collect();
-    for i in 0..w.len() - 1 {
-        conv(
-            &mut m,
-            &format!("encoder.mle_layers.{i}.mle_layer.0"),
-            w[i + 1],
-            w[i],
-            2,
-        );
-        conv(
-            &mut m,
-            &format!("encoder.mle_layers.{i}.mle_layer.2"),
-            w[i + 1],
-            w[i + 1],
-            3,
-        );
-        conv(
-            &mut m,
-            &format!("encoder.infusion_layers.{i}.0"),
-            w[i + 1],
-            2 * w[i + 1],
-            3,
-        );
-    }
-    let r: Vec<usize> = w.iter().rev().copied().collect();
-    for i in 0..r.len() - 1 {
-        m.insert(
-            format!("decoder.mle_layers.{i}.mle_layer.0.weight"),
-            rand(&[r[i], r[i + 1], 2], 0.1),
-        );
-        m.insert(
-            format!("decoder.mle_layers.{i}.mle_layer.0.bias"),
-            rand(&[r[i + 1]], 0.01),
-        );
-        conv(
-            &mut m,
-            &format!("decoder.mle_layers.{i}.mle_layer.2"),
-            r[i + 1],
-            r[i + 1],
-            3,
-        );
-        conv(
-            &mut m,
-            &format!("decoder.infusion_layers.{i}.0"),
-            r[i + 1],
-            2 * r[i + 1],
-            3,
-        );
-    }
-    lin(&mut m, "decoder.style_map", CH, 8, false);
-    lin(&mut m, "decoder.out_embed", V, CH, true);
-    lin(&mut m, "audio_feature_map", CH, 768, true);
-    FaceUnet::load(&cfg, &WeightMap::new(m), &Device::Cpu).unwrap()
+    let w = WeightMap::new(random_face_checkpoint(&cfg, 1).unwrap());
+    FaceUnet::load(&cfg, &w, &Device::Cpu).unwrap()
 }
 
 pub fn head(ch_multi: &[usize]) -> HeadUnet {
@@ -151,60 +73,8 @@ pub fn head(ch_multi: &[usize]) -> HeadUnet {
         num_identity_classes: 8,
         final_activation: None,
     };
-    let mut m = HashMap::new();
-    common(&mut m, 4);
-    conv(&mut m, "encoder.in_infuse.mle_layer.0", CH, 2 * CH, 3);
-    let w: Vec<usize> = ch_multi.iter().map(|x| x * CH).collect();
-    for i in 0..w.len() - 1 {
-        conv(
-            &mut m,
-            &format!("encoder.mle_layers.{i}.mle_layer.0"),
-            w[i + 1],
-            w[i],
-            2,
-        );
-        conv(
-            &mut m,
-            &format!("encoder.mle_layers.{i}.mle_layer.2"),
-            w[i + 1],
-            w[i + 1],
-            3,
-        );
-        conv(
-            &mut m,
-            &format!("encoder.infusion_layers.{i}.mle_layer.0"),
-            w[i + 1],
-            w[i + 1] + CH,
-            3,
-        );
-    }
-    let r: Vec<usize> = w.iter().rev().copied().collect();
-    for i in 0..r.len() - 1 {
-        m.insert(
-            format!("decoder.mle_layers.{i}.mle_layer.0.weight"),
-            rand(&[r[i], r[i + 1], 2], 0.1),
-        );
-        m.insert(
-            format!("decoder.mle_layers.{i}.mle_layer.0.bias"),
-            rand(&[r[i + 1]], 0.01),
-        );
-        conv(
-            &mut m,
-            &format!("decoder.mle_layers.{i}.mle_layer.2"),
-            r[i + 1],
-            r[i + 1],
-            3,
-        );
-        conv(
-            &mut m,
-            &format!("decoder.infusion_layers.{i}.mle_layer.0"),
-            r[i + 1],
-            r[i + 1] + CH,
-            3,
-        );
-    }
-    lin(&mut m, "decoder.out_embed", 3, CH, true);
-    HeadUnet::load(&cfg, &WeightMap::new(m), &Device::Cpu).unwrap()
+    let w = WeightMap::new(random_head_checkpoint(&cfg, 2).unwrap());
+    HeadUnet::load(&cfg, &w, &Device::Cpu).unwrap()
 }
 
 fn diffusion(steps: usize) -> DiffusionConfig {

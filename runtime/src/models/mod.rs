@@ -3,6 +3,7 @@
 pub mod face_unet;
 pub mod head_unet;
 pub mod manifest;
+pub mod random_unet;
 pub mod unet_blocks;
 
 pub mod wav2vec2;

@@ -21,7 +21,7 @@
 
 mod cnn;
 mod encoder;
-mod random;
+pub(crate) mod random;
 pub mod stream;
 
 pub use random::random_checkpoint;
