@@ -9,6 +9,7 @@ pub mod engine;
 pub mod error;
 pub mod kernels;
 pub mod models;
+pub mod rig;
 pub mod sink;
 pub mod synth;
 pub mod train;
