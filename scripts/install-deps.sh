@@ -36,6 +36,14 @@ if command -v python3 >/dev/null && ! python3 -c "import pythonosc" 2>/dev/null;
     || echo "note: python-osc not installed; its protocol test will say it skipped"
 fi
 
+# numpy and scipy: the FLAME converter test (scripts/flame_convert.py on a synthetic FLAME pickle
+# with a scipy sparse joint regressor; PyPI; test-only).
+if command -v python3 >/dev/null && ! python3 -c "import numpy, scipy" 2>/dev/null; then
+  python3 -m pip install --quiet numpy scipy 2>/dev/null \
+    || python3 -m pip install --quiet --break-system-packages numpy scipy \
+    || echo "note: numpy/scipy not installed; the FLAME converter test will say it skipped"
+fi
+
 if ! command -v cargo >/dev/null; then
   echo "error: cargo not found. Install Rust (stable) with rustup: https://rustup.rs" >&2
   exit 1
