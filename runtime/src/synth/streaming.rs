@@ -3,6 +3,7 @@
 //! plus some left context, and the diffusion models fill the window with the context frames kept.
 
 use std::sync::Arc;
+use std::time::Instant;
 
 use candle_core::Tensor;
 use facecast_protocol::Layout;
@@ -31,6 +32,17 @@ impl Default for FeatureOptions {
     }
 }
 
+/// Seconds spent in each stage of [`StreamingSynth`]'s windows.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    /// Wav2Vec2 CNN on the new audio (incremental).
+    pub cnn_s: f64,
+    /// Wav2Vec2 transformer over each window and its left context.
+    pub encoder_s: f64,
+    /// Face and head diffusion sampling.
+    pub motion_s: f64,
+}
+
 pub struct StreamingSynth {
     synth: Holistic,
     feat_opts: FeatureOptions,
@@ -42,6 +54,8 @@ pub struct StreamingSynth {
     rows_start: u64,
     /// Window frames whose features had to be extrapolated (stream lag at the window end).
     pub padded_feature_frames: u64,
+    /// Compute time per stage since the start (for benchmarks and the stats).
+    pub times: StageTimes,
     /// Step counts adaptation steps down through (after the configured sampling).
     ladder: Vec<usize>,
 }
@@ -57,6 +71,7 @@ impl StreamingSynth {
             rows: Vec::new(),
             rows_start: 0,
             padded_feature_frames: 0,
+            times: StageTimes::default(),
             ladder: vec![50, 25, 10, 5, 2],
         })
     }
@@ -142,6 +157,7 @@ impl WindowModel for StreamingSynth {
                 self.pushed, req.audio_start
             )));
         }
+        let t0 = Instant::now();
         if end > self.pushed {
             let from = (self.pushed - req.audio_start) as usize;
             let step = self
@@ -150,7 +166,9 @@ impl WindowModel for StreamingSynth {
             self.pushed = end;
             self.rows.extend_from_slice(&step.frames);
         }
+        let t1 = Instant::now();
         let feat = self.window_features(req.first_frame, req.frames)?;
+        let t2 = Instant::now();
         let ch = self.synth.layout().len();
         let mut reference = req.context.to_vec();
         reference.resize(req.frames * ch, 0.0);
@@ -164,6 +182,9 @@ impl WindowModel for StreamingSynth {
             .synth
             .sample_window(&feat, &reference, &known, &known, seed, None)?;
         out.copy_from_slice(&v);
+        self.times.cnn_s += (t1 - t0).as_secs_f64();
+        self.times.encoder_s += (t2 - t1).as_secs_f64();
+        self.times.motion_s += t2.elapsed().as_secs_f64();
 
         // Keep only the rows later windows can read.
         let c = self.cnn_dim();
@@ -187,6 +208,7 @@ impl WindowModel for StreamingSynth {
         self.rows.clear();
         self.rows_start = 0;
         self.padded_feature_frames = 0;
+        self.times = StageTimes::default();
     }
 
     fn reduce_cost(&mut self) -> Option<String> {
