@@ -1,2 +1,350 @@
 //! The facecast CLAP/VST3 plugin: a thin shell around the runtime engine.
-//! Nothing is exported yet; the plugin is not part of this release (README, "Status").
+//!
+//! `process` passes the audio through, delayed by the latency it reports (the engine's motion
+//! latency for the preset), and hands a mono downmix to a lock-free ring. Worker threads
+//! (`worker.rs`) resample it, run the engine and send the animation over OSC. `process` never
+//! allocates, locks, logs or waits: when the ring is full it drops samples and counts them.
+
+mod delay;
+pub mod model;
+pub mod params;
+pub mod shared;
+mod transport;
+mod worker;
+
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+
+use facecast_runtime::engine::plan::FPS;
+use facecast_runtime::engine::Preset;
+use nice_plug::prelude::*;
+
+use delay::DelayLine;
+pub use params::{FacecastParams, PresetChoice, ProfileChoice, TextSettings};
+use shared::{wall_ns, Control};
+pub use shared::{EngineState, Shared};
+use transport::{Edge, TransportTracker};
+use worker::{Setup, Worker};
+
+/// Highest sample rate the delay line is sized for.
+pub const MAX_SAMPLE_RATE: f32 = 192_000.0;
+/// Seconds of host audio the ring holds. The ingest thread drains it within a millisecond or so;
+/// this is headroom for a descheduled thread, and for offline renders far faster than real time.
+pub const RING_SECONDS: f32 = 4.0;
+/// In real time, anchor the time tags to the wall clock this often (seconds of audio).
+const ANCHOR_EVERY_S: f32 = 0.25;
+/// Control slots kept free for the messages that matter (restart, end, gap) over anchors.
+const CONTROL_RESERVE: usize = 16;
+
+/// The latency facecast reports for a preset, in samples at `sample_rate`: the motion latency,
+/// i.e. how long after a frame's first sample its animation can be sent at worst — the first frame
+/// of a hop waits for the whole hop (H frames) and the lookahead (L frames).
+pub fn latency_samples(preset: Preset, sample_rate: f32) -> u32 {
+    let (_, hop, lookahead) = preset.frames();
+    ((hop + lookahead) as f64 * sample_rate as f64 / FPS as f64).round() as u32
+}
+
+/// Audio-thread state, built in `activate` (all allocation happens there).
+struct Realtime {
+    audio: rtrb::Producer<f32>,
+    controls: rtrb::Producer<Control>,
+    delay: DelayLine,
+    transport: TransportTracker,
+    sample_rate: f32,
+    offline: bool,
+    preset: Preset,
+    /// Mono samples handed over or dropped so far (the stream position controls refer to).
+    pos: u64,
+    /// Samples dropped and not yet announced to the worker.
+    gap: u64,
+    next_anchor: u64,
+    /// Send a restart before the next block (after activate and reset).
+    restart: bool,
+}
+
+impl Realtime {
+    fn control(&mut self, c: Control, shared: &Shared) {
+        if self.controls.push(c).is_err() {
+            shared.lost_controls.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Hands the block's mono downmix to the ring (or counts it as dropped).
+    fn hand_over(&mut self, channels: &[&mut [f32]], shared: &Shared) {
+        let n = channels.first().map_or(0, |c| c.len());
+        if self.gap > 0 && self.controls.slots() > 0 && self.audio.slots() > 0 {
+            let at = self.pos - self.gap;
+            let samples = self.gap;
+            self.control(Control::Gap { at, samples }, shared);
+            self.gap = 0;
+        }
+        let fit = if self.gap > 0 {
+            0
+        } else {
+            n.min(self.audio.slots())
+        };
+        if let Ok(chunk) = self.audio.write_chunk_uninit(fit) {
+            let scale = 1.0 / channels.len().max(1) as f32;
+            chunk.fill_from_iter(
+                (0..fit).map(|i| channels.iter().map(|c| c[i]).sum::<f32>() * scale),
+            );
+        }
+        if fit < n {
+            let lost = (n - fit) as u64;
+            self.gap += lost;
+            shared.dropped_samples.fetch_add(lost, Ordering::Relaxed);
+        }
+        self.pos += n as u64;
+    }
+}
+
+pub struct Facecast {
+    params: Arc<FacecastParams>,
+    shared: Arc<Shared>,
+    rt: Option<Realtime>,
+    worker: Option<Worker>,
+    /// Workers of earlier activations still sending their last frames.
+    retired: Vec<Worker>,
+}
+
+impl Default for Facecast {
+    fn default() -> Self {
+        Self::with_params(FacecastParams::default())
+    }
+}
+
+impl Facecast {
+    pub fn with_params(params: FacecastParams) -> Self {
+        Self {
+            params: Arc::new(params),
+            shared: Arc::new(Shared::default()),
+            rt: None,
+            worker: None,
+            retired: Vec::new(),
+        }
+    }
+
+    pub fn shared(&self) -> &Arc<Shared> {
+        &self.shared
+    }
+
+    pub fn facecast_params(&self) -> &Arc<FacecastParams> {
+        &self.params
+    }
+
+    /// Stops the workers of the current activation after the audio already handed over.
+    fn retire_worker(&mut self) {
+        // Dropping the producers tells the worker the stream ended.
+        self.rt = None;
+        if let Some(w) = self.worker.take() {
+            self.retired.push(w);
+        }
+        let (done, running): (Vec<_>, Vec<_>) =
+            self.retired.drain(..).partition(|w| w.is_finished());
+        done.into_iter().for_each(Worker::join);
+        self.retired = running;
+    }
+}
+
+impl Drop for Facecast {
+    fn drop(&mut self) {
+        self.rt = None;
+        // The library may be unloaded right after: no thread may outlive the instance.
+        for w in self.worker.take().into_iter().chain(self.retired.drain(..)) {
+            w.abort();
+            w.join();
+        }
+    }
+}
+
+impl Plugin for Facecast {
+    const NAME: &'static str = "facecast";
+    const VENDOR: &'static str = "facecast";
+    const URL: &'static str = "https://github.com/facecast/facecast";
+    const EMAIL: &'static str = "facecast@users.noreply.github.com";
+    const VERSION: &'static str = env!("CARGO_PKG_VERSION");
+
+    const AUDIO_IO_LAYOUTS: &'static [AudioIOLayout] = &[
+        AudioIOLayout {
+            main_input_channels: NonZeroU32::new(2),
+            main_output_channels: NonZeroU32::new(2),
+            ..AudioIOLayout::const_default()
+        },
+        AudioIOLayout {
+            main_input_channels: NonZeroU32::new(1),
+            main_output_channels: NonZeroU32::new(1),
+            ..AudioIOLayout::const_default()
+        },
+    ];
+
+    type Editor = ();
+    type SysExMessage = ();
+    type BackgroundTask = ();
+
+    fn params(&self) -> Arc<dyn Params> {
+        self.params.clone()
+    }
+
+    fn activate(
+        &mut self,
+        layout: &AudioIOLayout,
+        config: &BufferConfig,
+        context: &mut impl ActivateContext<Self>,
+    ) -> bool {
+        self.retire_worker();
+        let sr = config.sample_rate;
+        if !(sr.is_finite() && sr >= 1.0) {
+            nice_error!("facecast: cannot run at a sample rate of {sr}");
+            return false;
+        }
+        let channels = layout.main_output_channels.map_or(0, |c| c.get() as usize);
+        let preset = self.params.preset.value().preset();
+        let latency = latency_samples(preset, sr);
+        let max_latency = latency_samples(Preset::Quality, MAX_SAMPLE_RATE.max(sr)) as usize;
+        let mut delay = DelayLine::new(channels, max_latency, config.max_buffer_size as usize);
+        delay.set_delay(latency as usize);
+        context.set_latency_samples(latency);
+
+        let (audio, audio_rx) = rtrb::RingBuffer::new((sr * RING_SECONDS) as usize);
+        let (controls, controls_rx) = rtrb::RingBuffer::new(1024);
+        let offline = config.process_mode == ProcessMode::Offline;
+        let setup = Setup {
+            sample_rate: sr.round() as u32,
+            offline,
+        };
+        match Worker::start(
+            setup,
+            audio_rx,
+            controls_rx,
+            self.params.clone(),
+            self.shared.clone(),
+        ) {
+            Ok(w) => self.worker = Some(w),
+            Err(e) => {
+                // Still a working pass-through: the error is there for the user to see.
+                nice_error!("facecast: cannot start the engine thread: {e}");
+                self.params
+                    .set_error(&format!("cannot start the engine thread: {e}"));
+            }
+        }
+        self.rt = Some(Realtime {
+            audio,
+            controls,
+            delay,
+            transport: TransportTracker::default(),
+            sample_rate: sr,
+            offline,
+            preset,
+            pos: 0,
+            gap: 0,
+            next_anchor: 0,
+            restart: true,
+        });
+        true
+    }
+
+    fn reset(&mut self) {
+        if let Some(rt) = self.rt.as_mut() {
+            rt.delay.clear();
+            rt.transport.reset();
+            rt.restart = true;
+        }
+    }
+
+    fn deactivate(&mut self) {
+        self.retire_worker();
+    }
+
+    fn process(
+        &mut self,
+        buffer: &mut Buffer,
+        _aux: &mut AuxiliaryBuffers,
+        context: &mut impl ProcessContext<Self>,
+    ) -> ProcessStatus {
+        let Some(rt) = self.rt.as_mut() else {
+            return ProcessStatus::Normal;
+        };
+        let shared = &*self.shared;
+        let n = buffer.samples();
+
+        let preset = self.params.preset.value().preset();
+        if preset != rt.preset {
+            rt.preset = preset;
+            let latency = latency_samples(preset, rt.sample_rate);
+            rt.delay.set_delay(latency as usize);
+            context.set_latency_samples(latency);
+        }
+
+        let t = context.transport();
+        let (playing, host_pos) = (t.playing, t.pos_samples());
+        let edge = rt.transport.update(playing, host_pos, n);
+        let restart = if rt.restart {
+            Some((playing, if playing { host_pos } else { None }))
+        } else {
+            match edge {
+                Edge::Started(p) => Some((true, p)),
+                Edge::Jumped(p) => Some((true, Some(p))),
+                Edge::Stopped => {
+                    let at = rt.pos;
+                    rt.control(Control::End { at }, shared);
+                    // The stream goes on (stopped transport, e.g. input monitoring) unless the
+                    // user asked for frames only while playing.
+                    Some((false, None))
+                }
+                Edge::None => None,
+            }
+        };
+        if let Some((playing, host_pos)) = restart {
+            rt.restart = false;
+            let c = Control::Restart {
+                at: rt.pos,
+                playing,
+                host_pos,
+                wall_ns: wall_ns(),
+            };
+            rt.control(c, shared);
+            rt.next_anchor = rt.pos + (rt.sample_rate * ANCHOR_EVERY_S) as u64;
+        } else if !rt.offline && rt.pos >= rt.next_anchor {
+            if rt.controls.slots() > CONTROL_RESERVE {
+                let c = Control::Anchor {
+                    at: rt.pos,
+                    wall_ns: wall_ns(),
+                };
+                rt.control(c, shared);
+            }
+            rt.next_anchor = rt.pos + (rt.sample_rate * ANCHOR_EVERY_S) as u64;
+        }
+
+        let channels = buffer.as_slice();
+        rt.hand_over(channels, shared);
+        rt.delay.process(channels);
+        ProcessStatus::Normal
+    }
+}
+
+impl ClapPlugin for Facecast {
+    const CLAP_ID: &'static str = "org.facecast.facecast";
+    const CLAP_DESCRIPTION: Option<&'static str> =
+        Some("Speech to 3D face animation, streamed over OSC; audio passes through");
+    const CLAP_MANUAL_URL: Option<&'static str> = None;
+    const CLAP_SUPPORT_URL: Option<&'static str> = None;
+    const CLAP_FEATURES: &'static [ClapFeature] = &[
+        ClapFeature::AudioEffect,
+        ClapFeature::Analyzer,
+        ClapFeature::Utility,
+        ClapFeature::Stereo,
+        ClapFeature::Mono,
+    ];
+}
+
+impl Vst3Plugin for Facecast {
+    const VST3_CLASS_ID: [u8; 16] = *b"facecastPlugin01";
+    const VST3_SUBCATEGORIES: &'static [Vst3SubCategory] = &[
+        Vst3SubCategory::Fx,
+        Vst3SubCategory::Analyzer,
+        Vst3SubCategory::Tools,
+    ];
+}
+
+nice_export_clap!(Facecast);
+nice_export_vst3!(Facecast);

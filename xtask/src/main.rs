@@ -6,6 +6,7 @@ use std::process::Command;
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
+mod bundle;
 mod corpus;
 mod eval;
 
@@ -38,6 +39,13 @@ enum Task {
     /// Measure a trained model on a dataset split (jawOpen correlation vs an energy baseline,
     /// lip closure on p/b/m), rendering with the facecast binary.
     Eval(eval::EvalArgs),
+    /// Bundle the plugin: `cargo xtask bundle facecast-plugin --release` makes
+    /// `target/bundled/facecast.clap` and `facecast.vst3`.
+    Bundle {
+        /// Package and `cargo build` flags, passed to nice-plug's bundler.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
 }
 
 fn main() -> Result<()> {
@@ -50,6 +58,7 @@ fn main() -> Result<()> {
         } => speech(&text, &voice, rate, &out),
         Task::Corpus(args) => corpus::run(&args),
         Task::Eval(args) => eval::run(&args),
+        Task::Bundle { args } => bundle::run(&args),
     }
 }
 

@@ -115,6 +115,21 @@ impl OscSender {
         }
     }
 
+    /// Hands a frame to the sender, waiting while its queue is full: for callers that must lose
+    /// no frame and may wait (the plugin's engine thread in an offline render), never for a
+    /// real-time thread.
+    pub fn send_waiting(&mut self, frame: Frame, stamp: SystemTime, audio_ready: Option<Instant>) {
+        let Some(tx) = &self.tx else { return };
+        let out = Outgoing {
+            frame,
+            stamp,
+            audio_ready,
+        };
+        if tx.send(out).is_err() {
+            self.dropped += 1;
+        }
+    }
+
     /// Sends what is queued, stops the thread and reports.
     pub fn finish(mut self) -> Result<SendReport> {
         self.finish_inner()

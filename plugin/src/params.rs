@@ -1,0 +1,193 @@
+//! What a user sets in the host's generic editor, and the text settings kept in the plugin state.
+
+use std::sync::{Arc, Mutex};
+
+use facecast_protocol::osc::Profile;
+use facecast_runtime::engine::Preset;
+use nice_plug::prelude::*;
+
+/// OSC dialect, as the host shows it.
+#[derive(Enum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ProfileChoice {
+    #[id = "arkit"]
+    #[name = "ARKit-52"]
+    Arkit,
+    #[id = "flame"]
+    #[name = "FLAME"]
+    Flame,
+    #[id = "vmc"]
+    #[name = "VMC"]
+    Vmc,
+}
+
+impl ProfileChoice {
+    pub fn profile(self) -> Profile {
+        match self {
+            ProfileChoice::Arkit => Profile::Arkit,
+            ProfileChoice::Flame => Profile::Flame,
+            ProfileChoice::Vmc => Profile::Vmc,
+        }
+    }
+}
+
+/// Window preset, as the host shows it.
+#[derive(Enum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PresetChoice {
+    #[id = "quality"]
+    #[name = "Quality"]
+    Quality,
+    #[id = "balanced"]
+    #[name = "Balanced"]
+    Balanced,
+    #[id = "low-latency"]
+    #[name = "Low latency"]
+    LowLatency,
+}
+
+impl PresetChoice {
+    pub fn preset(self) -> Preset {
+        match self {
+            PresetChoice::Quality => Preset::Quality,
+            PresetChoice::Balanced => Preset::Balanced,
+            PresetChoice::LowLatency => Preset::LowLatency,
+        }
+    }
+}
+
+/// Text settings: hosts' generic editors cannot show strings, so they live in the state (saved with
+/// the project) and start from environment variables in a new instance.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct TextSettings {
+    /// OSC destination host name or address.
+    pub osc_host: String,
+    /// Character name in the OSC namespace (`/facecast/<character>/...`).
+    pub character: String,
+    /// Model bundle (`holistic.json`); empty = the default model built into the plugin.
+    pub model_path: String,
+}
+
+impl TextSettings {
+    /// `FACECAST_OSC_HOST`, `FACECAST_CHARACTER` and `FACECAST_MODEL`, else 127.0.0.1, `default`
+    /// and the built-in model.
+    pub fn from_env() -> Self {
+        let var = |k: &str, d: &str| std::env::var(k).unwrap_or_else(|_| d.to_string());
+        Self {
+            osc_host: var("FACECAST_OSC_HOST", "127.0.0.1"),
+            character: var("FACECAST_CHARACTER", "default"),
+            model_path: var("FACECAST_MODEL", ""),
+        }
+    }
+}
+
+#[derive(Params)]
+pub struct FacecastParams {
+    /// Stream animation (audio always passes through).
+    #[id = "enable"]
+    pub enable: BoolParam,
+    /// Run the engine only while the host's transport plays.
+    #[id = "only-playing"]
+    pub only_while_playing: BoolParam,
+    #[id = "port"]
+    pub osc_port: IntParam,
+    #[id = "profile"]
+    pub profile: EnumParam<ProfileChoice>,
+    #[id = "preset"]
+    pub preset: EnumParam<PresetChoice>,
+    /// Diffusion steps; 0 = the preset's count.
+    #[id = "steps"]
+    pub steps: IntParam,
+    #[id = "guidance"]
+    pub guidance: FloatParam,
+    #[id = "seed"]
+    pub seed: IntParam,
+    /// Head motion; off holds the head still (applied to the frames sent, so it can be automated).
+    #[id = "head"]
+    pub head_motion: BoolParam,
+    /// Gain on the motion sent (expressiveness).
+    #[id = "expressiveness"]
+    pub expressiveness: FloatParam,
+
+    #[persist = "text"]
+    pub text: Mutex<TextSettings>,
+    /// The engine's last error (model load, OSC destination), for the user; empty when fine.
+    #[persist = "error"]
+    pub error: Mutex<String>,
+}
+
+impl Default for FacecastParams {
+    fn default() -> Self {
+        Self::with_text(TextSettings::from_env())
+    }
+}
+
+impl FacecastParams {
+    pub fn with_text(text: TextSettings) -> Self {
+        Self {
+            enable: BoolParam::new("Enable", true),
+            only_while_playing: BoolParam::new("Send only while playing", false),
+            osc_port: IntParam::new("OSC port", 9000, IntRange::Linear { min: 1, max: 65535 })
+                .non_automatable(),
+            profile: EnumParam::new("Profile", ProfileChoice::Arkit).non_automatable(),
+            preset: EnumParam::new("Preset", PresetChoice::Balanced).non_automatable(),
+            steps: IntParam::new("Diffusion steps", 0, IntRange::Linear { min: 0, max: 100 })
+                .with_value_to_string(Arc::new(|v| {
+                    if v == 0 {
+                        "preset".to_string()
+                    } else {
+                        v.to_string()
+                    }
+                }))
+                .non_automatable(),
+            guidance: FloatParam::new(
+                "Guidance scale",
+                1.0,
+                FloatRange::Linear { min: 0.0, max: 2.0 },
+            )
+            .with_step_size(0.01)
+            .non_automatable(),
+            seed: IntParam::new("Seed", 10, IntRange::Linear { min: 0, max: 9999 })
+                .non_automatable(),
+            head_motion: BoolParam::new("Head motion", true),
+            expressiveness: FloatParam::new(
+                "Expressiveness",
+                1.0,
+                FloatRange::Linear { min: 0.0, max: 2.0 },
+            )
+            .with_step_size(0.01)
+            .with_unit(" ×"),
+            text: Mutex::new(text),
+            error: Mutex::new(String::new()),
+        }
+    }
+
+    /// The text settings now (main or worker thread only: it takes a lock).
+    pub fn text(&self) -> TextSettings {
+        match self.text.lock() {
+            Ok(t) => t.clone(),
+            Err(p) => p.into_inner().clone(),
+        }
+    }
+
+    /// Changes the text settings (main thread; the engine picks them up within a few ms).
+    pub fn set_text(&self, text: TextSettings) {
+        match self.text.lock() {
+            Ok(mut t) => *t = text,
+            Err(p) => *p.into_inner() = text,
+        }
+    }
+
+    pub fn error(&self) -> String {
+        match self.error.lock() {
+            Ok(e) => e.clone(),
+            Err(p) => p.into_inner().clone(),
+        }
+    }
+
+    pub(crate) fn set_error(&self, e: &str) {
+        match self.error.lock() {
+            Ok(mut x) if *x != e => *x = e.to_string(),
+            Ok(_) => {}
+            Err(p) => *p.into_inner() = e.to_string(),
+        }
+    }
+}

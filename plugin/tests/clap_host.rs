@@ -1,0 +1,575 @@
+//! The bundled `facecast.clap` in a headless CLAP host (clack-host): descriptor, ports, params,
+//! latency, state; speech processed at several rates and block sizes with the animation received
+//! on a UDP socket; an offline bounce; transport jumps; a model that fails to load.
+
+mod common;
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
+
+use clack_extensions::audio_ports::{AudioPortInfoBuffer, PluginAudioPorts};
+use clack_extensions::latency::PluginLatency;
+use clack_extensions::params::{ParamInfoBuffer, PluginParams};
+use clack_extensions::render::{PluginRender, RenderMode};
+use clack_extensions::state::PluginState;
+use clack_host::events::event_types::{ParamValueEvent, TransportEvent, TransportFlags};
+use clack_host::events::{EventFlags, EventHeader, Pckn};
+use clack_host::prelude::*;
+use clack_host::utils::{BeatTime, ClapId, SecondsTime};
+use common::*;
+use facecast_plugin::latency_samples;
+use facecast_protocol::osc::Profile;
+use facecast_runtime::engine::Preset;
+
+const ID: &std::ffi::CStr = c"org.facecast.facecast";
+
+struct Shared {
+    restarts: AtomicUsize,
+}
+impl SharedHandler<'_> for Shared {
+    fn request_restart(&self) {
+        self.restarts.fetch_add(1, Ordering::SeqCst);
+    }
+    fn request_process(&self) {}
+    fn request_callback(&self) {}
+}
+struct TestHost;
+impl HostHandlers for TestHost {
+    type Shared<'a> = Shared;
+    type MainThread<'a> = ();
+    type AudioProcessor<'a> = ();
+}
+
+struct Plugin {
+    instance: PluginInstance<TestHost>,
+    /// Parameter name → (id, min, max) as the host sees them.
+    params: HashMap<String, (ClapId, f64, f64)>,
+}
+
+fn entry() -> PluginEntry {
+    unsafe { PluginEntry::load(clap_bundle()) }.expect("load facecast.clap")
+}
+
+impl Plugin {
+    fn new(entry: &PluginEntry) -> Self {
+        let host = HostInfo::new(
+            "facecast-hosttest",
+            "facecast",
+            "https://example.invalid",
+            "0.1",
+        )
+        .unwrap();
+        let mut instance = PluginInstance::<TestHost>::new(
+            |_| Shared {
+                restarts: AtomicUsize::new(0),
+            },
+            |_| (),
+            entry,
+            ID,
+            &host,
+        )
+        .expect("instantiate");
+        let handle = instance.plugin_handle();
+        let ext = handle
+            .get_extension::<PluginParams>()
+            .expect("params extension");
+        let mut buf = ParamInfoBuffer::new();
+        let mut params = HashMap::new();
+        for i in 0..ext.count(&handle) {
+            let info = ext.get_info(&handle, i, &mut buf).expect("param info");
+            let name = String::from_utf8_lossy(info.name)
+                .trim_end_matches('\0')
+                .to_string();
+            params.insert(name, (info.id, info.min_value, info.max_value));
+        }
+        Self { instance, params }
+    }
+
+    /// Sets parameters (plain values mapped to the host's 0..1 range) while inactive.
+    fn set(&mut self, values: &[(&str, f64)]) {
+        let mut events = EventBuffer::new();
+        for (name, norm) in values {
+            let (id, min, max) = self.params[*name];
+            let v = min + norm * (max - min);
+            events.push(&ParamValueEvent::new(0, id, Pckn::match_all(), v));
+        }
+        let ext = self
+            .instance
+            .plugin_handle()
+            .get_extension::<PluginParams>()
+            .unwrap();
+        let mut out = EventBuffer::new();
+        let mut handle = self.instance.inactive_plugin_handle().expect("inactive");
+        ext.flush(
+            &mut handle,
+            &InputEvents::from_buffer(&events),
+            &mut OutputEvents::from_buffer(&mut out),
+        );
+    }
+
+    fn save(&mut self) -> Vec<u8> {
+        let handle = self.instance.plugin_handle();
+        let ext = handle
+            .get_extension::<PluginState>()
+            .expect("state extension");
+        let mut out = Vec::new();
+        ext.save(&handle, &mut out).expect("save state");
+        out
+    }
+
+    fn load(&mut self, state: &[u8]) {
+        let handle = self.instance.plugin_handle();
+        let ext = handle.get_extension::<PluginState>().unwrap();
+        ext.load(&handle, &mut std::io::Cursor::new(state))
+            .expect("load state");
+    }
+
+    fn latency(&mut self) -> u32 {
+        let handle = self.instance.plugin_handle();
+        let ext = handle
+            .get_extension::<PluginLatency>()
+            .expect("latency extension");
+        ext.get(&handle)
+    }
+
+    fn set_offline(&mut self, offline: bool) {
+        let handle = self.instance.plugin_handle();
+        let ext = handle
+            .get_extension::<PluginRender>()
+            .expect("render extension");
+        let mode = if offline {
+            RenderMode::Offline
+        } else {
+            RenderMode::Realtime
+        };
+        ext.set(&handle, mode).expect("render mode");
+    }
+}
+
+/// nice-plug's state: an 8-byte length, then JSON with `params` and `fields` (JSON strings).
+fn state_json(state: &[u8]) -> serde_json::Value {
+    let n = u64::from_le_bytes(state[..8].try_into().unwrap()) as usize;
+    serde_json::from_slice(&state[8..8 + n]).expect("state JSON")
+}
+
+fn state_bytes(v: &serde_json::Value) -> Vec<u8> {
+    let json = serde_json::to_vec(v).unwrap();
+    let mut out = (json.len() as u64).to_le_bytes().to_vec();
+    out.extend(json);
+    out
+}
+
+/// A state whose text settings send to 127.0.0.1 as `character`, from `model` (empty: built-in).
+fn with_text(p: &mut Plugin, character: &str, model: &str) {
+    let mut v = state_json(&p.save());
+    let text = serde_json::json!({
+        "osc_host": "127.0.0.1",
+        "character": character,
+        "model_path": model,
+    });
+    v["fields"]["text"] = serde_json::Value::String(text.to_string());
+    p.load(&state_bytes(&v));
+}
+
+fn port_norm(port: u16) -> f64 {
+    (port as f64 - 1.0) / 65534.0
+}
+
+fn transport(playing: bool, pos: i64, rate: u32) -> TransportEvent {
+    let mut flags = TransportFlags::HAS_SECONDS_TIMELINE;
+    if playing {
+        flags |= TransportFlags::IS_PLAYING;
+    }
+    TransportEvent {
+        header: EventHeader::new_core(0, EventFlags::empty()),
+        flags,
+        song_pos_beats: BeatTime::from_int(0),
+        song_pos_seconds: SecondsTime::from_float(pos as f64 / rate as f64),
+        tempo: 120.0,
+        tempo_inc: 0.0,
+        loop_start_beats: BeatTime::from_int(0),
+        loop_end_beats: BeatTime::from_int(0),
+        loop_start_seconds: SecondsTime::from_int(0),
+        loop_end_seconds: SecondsTime::from_int(0),
+        bar_start: BeatTime::from_int(0),
+        bar_number: 0,
+        time_signature_numerator: 4,
+        time_signature_denominator: 4,
+    }
+}
+
+/// One activation: `input` (per channel) in blocks of `block`, transport position from
+/// `positions(sample)` (None: stopped), returns the output.
+fn run(
+    p: &mut Plugin,
+    rate: u32,
+    block: usize,
+    input: &[Vec<f32>],
+    positions: &(dyn Fn(usize) -> Option<i64> + Sync),
+) -> Vec<Vec<f32>> {
+    let config = PluginAudioConfiguration {
+        sample_rate: rate as f64,
+        min_frames_count: 1,
+        max_frames_count: block as u32,
+    };
+    let processor = p.instance.activate(|_, _| (), config).expect("activate");
+    let channels = input.len();
+    let n = input[0].len();
+    let mut output = vec![vec![0.0f32; n]; channels];
+    let stopped = std::thread::scope(|s| {
+        s.spawn(|| {
+            let mut proc = processor.start_processing().expect("start_processing");
+            let mut in_ports = AudioPorts::with_capacity(channels, 1);
+            let mut out_ports = AudioPorts::with_capacity(channels, 1);
+            let in_events = EventBuffer::new();
+            let mut out_events = EventBuffer::new();
+            let mut inb = vec![vec![0.0f32; block]; channels];
+            let mut outb = vec![vec![0.0f32; block]; channels];
+            let mut at = 0;
+            while at < n {
+                let m = block.min(n - at);
+                for c in 0..channels {
+                    inb[c][..m].copy_from_slice(&input[c][at..at + m]);
+                }
+                let t = positions(at)
+                    .map_or(transport(false, 0, rate), |pos| transport(true, pos, rate));
+                let inputs = in_ports.with_input_buffers([AudioPortBuffer {
+                    latency: 0,
+                    channels: AudioPortBufferType::f32_input_only(
+                        inb.iter_mut().map(|b| InputChannel::variable(&mut b[..m])),
+                    ),
+                }]);
+                let mut outputs = out_ports.with_output_buffers([AudioPortBuffer {
+                    latency: 0,
+                    channels: AudioPortBufferType::f32_output_only(
+                        outb.iter_mut().map(|b| &mut b[..m]),
+                    ),
+                }]);
+                proc.process(
+                    &inputs,
+                    &mut outputs,
+                    &InputEvents::from_buffer(&in_events),
+                    &mut OutputEvents::from_buffer(&mut out_events),
+                    None,
+                    Some(&t),
+                )
+                .expect("process");
+                for c in 0..channels {
+                    output[c][at..at + m].copy_from_slice(&outb[c][..m]);
+                }
+                at += m;
+            }
+            proc.stop_processing()
+        })
+        .join()
+        .unwrap()
+    });
+    p.instance.call_on_main_thread_callback();
+    p.instance.deactivate(stopped);
+    output
+}
+
+fn stereo(mono: &[f32]) -> Vec<Vec<f32>> {
+    vec![mono.to_vec(), mono.iter().map(|x| -0.5 * x).collect()]
+}
+
+#[test]
+fn clap_descriptor_ports_params_latency_and_state() {
+    let entry = entry();
+    let factory = entry.get_plugin_factory().expect("plugin factory");
+    let descriptors: Vec<_> = factory.plugin_descriptors().collect();
+    assert_eq!(descriptors.len(), 1);
+    let d = &descriptors[0];
+    assert_eq!(d.id().unwrap(), ID);
+    assert_eq!(d.name().unwrap().to_str().unwrap(), "facecast");
+    let features: Vec<String> = d
+        .features()
+        .map(|f| f.to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        features.contains(&"audio-effect".to_string()),
+        "{features:?}"
+    );
+
+    let mut p = Plugin::new(&entry);
+    {
+        let handle = p.instance.plugin_handle();
+        let ports = handle
+            .get_extension::<PluginAudioPorts>()
+            .expect("audio ports");
+        assert_eq!(ports.count(&handle, true), 1);
+        assert_eq!(ports.count(&handle, false), 1);
+        let mut buf = AudioPortInfoBuffer::new();
+        let info = ports.get(&handle, 0, false, &mut buf).unwrap();
+        assert_eq!(info.channel_count, 2, "stereo by default");
+    }
+    let mut names: Vec<&str> = p.params.keys().map(|s| s.as_str()).collect();
+    names.sort();
+    assert_eq!(
+        names,
+        [
+            "Diffusion steps",
+            "Enable",
+            "Expressiveness",
+            "Guidance scale",
+            "Head motion",
+            "OSC port",
+            "Preset",
+            "Profile",
+            "Seed",
+            "Send only while playing"
+        ]
+    );
+
+    // The latency is the preset's motion latency at the activation's rate.
+    for (norm, preset) in [
+        (0.0, Preset::Quality),
+        (0.5, Preset::Balanced),
+        (1.0, Preset::LowLatency),
+    ] {
+        p.set(&[("Preset", norm)]);
+        for rate in [44_100u32, 48_000, 96_000] {
+            let config = PluginAudioConfiguration {
+                sample_rate: rate as f64,
+                min_frames_count: 1,
+                max_frames_count: 512,
+            };
+            let proc = p.instance.activate(|_, _| (), config).expect("activate");
+            let got = p.latency();
+            eprintln!("{preset:?} at {rate} Hz: latency {got} samples");
+            assert_eq!(got, latency_samples(preset, rate as f32));
+            p.instance.deactivate(proc);
+        }
+    }
+    assert_eq!(latency_samples(Preset::Balanced, 48_000.0), 9600);
+
+    // State: every parameter and text setting round-trips exactly.
+    p.set(&[
+        ("Preset", 1.0),
+        ("Profile", 0.5),
+        ("Seed", 1234.0 / 9999.0),
+        ("OSC port", port_norm(39539)),
+        ("Guidance scale", 0.35),
+        ("Head motion", 0.0),
+        ("Expressiveness", 0.75),
+        ("Diffusion steps", 0.07),
+    ]);
+    with_text(&mut p, "ada", "/models/ada/holistic.json");
+    let saved = p.save();
+    let v = state_json(&saved);
+    assert_eq!(v["params"]["seed"]["i32"], 1234);
+    assert_eq!(v["params"]["port"]["i32"], 39539);
+    assert_eq!(v["params"]["steps"]["i32"], 7);
+    assert!(v["fields"]["text"].as_str().unwrap().contains("\"ada\""));
+
+    let mut q = Plugin::new(&entry);
+    assert_ne!(q.save(), saved, "a fresh instance has other settings");
+    q.load(&saved);
+    assert_eq!(q.save(), saved, "state did not round-trip");
+    // The restored latency follows the restored preset.
+    let proc = q
+        .instance
+        .activate(
+            |_, _| (),
+            PluginAudioConfiguration {
+                sample_rate: 48_000.0,
+                min_frames_count: 1,
+                max_frames_count: 64,
+            },
+        )
+        .unwrap();
+    assert_eq!(q.latency(), latency_samples(Preset::LowLatency, 48_000.0));
+    q.instance.deactivate(proc);
+}
+
+/// Speech through the plugin: audio comes back delayed by exactly the reported latency, and the
+/// receiver decodes every frame, in order, on the host's timeline.
+#[test]
+fn clap_speech_at_several_rates_and_block_sizes() {
+    let entry = entry();
+    for (rate, block, start) in [
+        (48_000u32, 512usize, 0i64),
+        (44_100, 1, 0),
+        (22_050, 8192, 44_100),
+        (96_000, 333, 0),
+        (192_000, 4096, 0),
+    ] {
+        let what = format!("{rate} Hz, blocks of {block}");
+        let rx = Receiver::start(Profile::Arkit, "hosttest");
+        let mut p = Plugin::new(&entry);
+        with_text(&mut p, "hosttest", "");
+        p.set(&[("OSC port", port_norm(rx.port)), ("Preset", 1.0)]);
+        let input = stereo(&speech(rate, 2.0));
+        let n = input[0].len();
+        let out = run(&mut p, rate, block, &input, &|at| Some(start + at as i64));
+        let latency = latency_samples(Preset::LowLatency, rate as f32) as usize;
+        assert_eq!(p.latency() as usize, latency);
+        for c in 0..2 {
+            assert_delayed(&input[c], &out[c], latency, &what);
+        }
+        let want = frames_for(n, rate) as usize;
+        let frames = rx.wait_for(want, Duration::from_secs(60));
+        assert_eq!(frames.len(), want, "{what}: frames received");
+        let first = (start as f64 / rate as f64 * 30.0).round() as u64;
+        assert_consecutive(&frames, first, &what);
+        for f in &frames {
+            let t = (f.frame.index() - first) as f64 / 30.0 + start as f64 / rate as f64;
+            // Times travel as f32.
+            assert!(
+                (f.frame.time() - t).abs() < 1e-6 * t.max(1.0),
+                "{what}: time {}",
+                f.frame.time()
+            );
+            assert!(
+                f.time_tag.is_some(),
+                "{what}: frames are bundled with a time tag"
+            );
+        }
+        // Some motion came through: the jaw moves with the speech.
+        let jaw: Vec<f32> = frames
+            .iter()
+            .filter_map(|f| {
+                f.frame
+                    .group_by_name("arkit")
+                    .map(|g| g[facecast_protocol::arkit_index("jawOpen").unwrap()])
+            })
+            .collect();
+        let spread = jaw.iter().cloned().fold(f32::MIN, f32::max)
+            - jaw.iter().cloned().fold(f32::MAX, f32::min);
+        assert!(spread > 0.0, "{what}: jawOpen never moved");
+        assert!(rx.errors().is_empty(), "{what}: {:?}", rx.errors());
+    }
+}
+
+/// An offline render calls `process` back to back, far faster than real time: every frame still
+/// arrives, in order, with time tags exactly one frame apart on the host's timeline; a jump starts
+/// a new run of frames and nothing stale from before it follows.
+#[test]
+fn clap_offline_bounce_sends_every_frame_in_order() {
+    let entry = entry();
+    let rate = 48_000u32;
+    let rx = Receiver::start(Profile::Arkit, "bounce");
+    let mut p = Plugin::new(&entry);
+    with_text(&mut p, "bounce", "");
+    p.set(&[("OSC port", port_norm(rx.port)), ("Preset", 0.0)]);
+    p.set_offline(true);
+    let speech = speech(rate, 12.0);
+    let n = speech.len();
+    let input = stereo(&speech);
+    let jump_at = 8 * rate as usize;
+    let out = run(&mut p, rate, 4096, &input, &|at| {
+        Some(if at < jump_at {
+            at as i64
+        } else {
+            100 * rate as i64 + (at - jump_at) as i64
+        })
+    });
+    let latency = latency_samples(Preset::Quality, rate as f32) as usize;
+    assert_delayed(&input[0], &out[0], latency, "bounce");
+
+    // Blocks of 4096 do not fall on the jump exactly: the second run starts at the block after it.
+    let jump_block = jump_at.div_ceil(4096) * 4096;
+    let second = frames_for(n - jump_block, rate) as usize;
+    let second_first =
+        ((100.0 + (jump_block - jump_at) as f64 / rate as f64) * 30.0).round() as u64;
+    let frames = rx.settle(Duration::from_secs(3), Duration::from_secs(120));
+    let split = frames
+        .iter()
+        .position(|f| f.frame.index() >= second_first)
+        .expect("frames after the jump");
+    let (before, after) = frames.split_at(split);
+    assert!(
+        before.len() > 200,
+        "frames before the jump: {}",
+        before.len()
+    );
+    assert_consecutive(before, 0, "before the jump");
+    assert!(
+        before.last().unwrap().frame.time() < jump_block as f64 / rate as f64,
+        "a frame from before the jump came after it"
+    );
+    assert_eq!(after.len(), second, "frames after the jump");
+    assert_consecutive(after, second_first, "after the jump");
+    // Offline, time tags follow the timeline only: exactly 1/30 s apart.
+    for run in [before, after] {
+        for w in run.windows(2) {
+            let a = w[0].time_tag.unwrap().to_system_time();
+            let b = w[1].time_tag.unwrap().to_system_time();
+            let dt = b.duration_since(a).unwrap().as_secs_f64();
+            assert!((dt - 1.0 / 30.0).abs() < 1e-4, "time tags {dt} s apart");
+        }
+    }
+}
+
+/// Stop and play: the frames for the audio heard before the stop all go out; with "send only
+/// while playing" nothing is sent while stopped; playing again starts at the new position.
+#[test]
+fn clap_transport_stop_and_play() {
+    let entry = entry();
+    let rate = 44_100u32;
+    let rx = Receiver::start(Profile::Flame, "transport");
+    let mut p = Plugin::new(&entry);
+    with_text(&mut p, "transport", "");
+    p.set(&[
+        ("OSC port", port_norm(rx.port)),
+        ("Profile", 0.5),
+        ("Preset", 1.0),
+        ("Send only while playing", 1.0),
+    ]);
+    let speech = speech(rate, 4.0);
+    let input = stereo(&speech);
+    let (stop, play) = (rate as usize * 3 / 2, rate as usize * 2);
+    let resume = 20 * rate as i64;
+    run(&mut p, rate, 441, &input, &|at| {
+        if at < stop {
+            Some(at as i64)
+        } else if at < play {
+            None
+        } else {
+            Some(resume + (at - play) as i64)
+        }
+    });
+    let first = frames_for(stop, rate) as usize;
+    let second = frames_for(speech.len() - play, rate) as usize;
+    let frames = rx.wait_for(first + second, Duration::from_secs(60));
+    assert_eq!(frames.len(), first + second);
+    assert_consecutive(&frames[..first], 0, "before the stop");
+    assert_consecutive(&frames[first..], 600, "after playing again");
+    assert!(rx.errors().is_empty(), "{:?}", rx.errors());
+}
+
+/// A model that does not load: the plugin stays usable, passes the audio delayed as reported,
+/// sends nothing, and its state says what went wrong.
+#[test]
+fn clap_model_failure_passes_audio_and_reports() {
+    let entry = entry();
+    let rate = 48_000u32;
+    let rx = Receiver::start(Profile::Arkit, "broken");
+    let mut p = Plugin::new(&entry);
+    with_text(&mut p, "broken", "/nonexistent/facecast/holistic.json");
+    p.set(&[("OSC port", port_norm(rx.port))]);
+    let input = stereo(&speech(rate, 1.0));
+    let out = run(&mut p, rate, 256, &input, &|at| Some(at as i64));
+    let latency = latency_samples(Preset::Balanced, rate as f32) as usize;
+    for c in 0..2 {
+        assert_delayed(&input[c], &out[c], latency, "failed model");
+    }
+    // The engine thread reports within moments of the activation.
+    let mut error = String::new();
+    for _ in 0..500 {
+        let v = state_json(&p.save());
+        error = serde_json::from_str::<String>(v["fields"]["error"].as_str().unwrap()).unwrap();
+        if !error.is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(
+        error.contains("/nonexistent/facecast/holistic.json"),
+        "{error}"
+    );
+    assert!(rx
+        .settle(Duration::from_millis(300), Duration::from_secs(5))
+        .is_empty());
+}
