@@ -38,6 +38,8 @@ enum Command {
     Finetune(cli::train::FinetuneArgs),
     /// Pre-train the small Wav2Vec2 audio encoder on a dataset with phoneme timings.
     TrainEncoder(cli::train_encoder::TrainEncoderArgs),
+    /// Rig retargeting: learn a linear map between rigs, or run a recording through the adapters.
+    Retarget(cli::retarget::RetargetArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -54,5 +56,6 @@ fn main() -> anyhow::Result<()> {
         Command::Finetune(a) => cli::train::run_finetune(a),
         Command::TrainEncoder(a) => cli::train_encoder::run(a),
         Command::Monitor(a) => cli::monitor::run(a),
+        Command::Retarget(a) => cli::retarget::run(a),
     }
 }

@@ -6,6 +6,7 @@ pub mod model_args;
 pub mod monitor;
 pub mod plot;
 pub mod render;
+pub mod retarget;
 pub mod stream;
 pub mod train;
 pub mod train_encoder;

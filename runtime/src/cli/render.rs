@@ -29,6 +29,8 @@ pub struct RenderArgs {
     pub channel: String,
     #[command(flatten)]
     pub model: ModelArgs,
+    #[command(flatten)]
+    pub rig: super::retarget::RigArgs,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -168,6 +170,19 @@ pub fn run_render(a: RenderArgs) -> Result<()> {
             Some(&mut bar),
         )?;
         let rec = to_recording(&synth, &v, margs.seed, &model, &a.audio)?;
+        // Rig adapters (FLAME fit, map, blinks, smoothing), fresh per sample.
+        let mut chain = a
+            .rig
+            .chain(rec.layout().clone(), Some(&model), margs.seed)?;
+        let rec = if chain.is_identity() {
+            rec
+        } else {
+            let out = facecast_runtime::rig::apply_to_recording(&mut chain, &rec)?;
+            if let Some(m) = chain.stats().flame_residual_mm_mean {
+                eprintln!("sample {k}: FLAME fit residual mean {m:.3} mm");
+            }
+            out
+        };
         eprintln!(
             "sample {k}: {:.2} s of motion in {:.2} s",
             audio.len() as f64 / 16_000.0,

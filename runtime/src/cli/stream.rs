@@ -54,6 +54,8 @@ pub struct OutputArgs {
     /// No status line.
     #[arg(long, short)]
     pub quiet: bool,
+    #[command(flatten)]
+    pub rig: super::retarget::RigArgs,
 }
 
 #[derive(Args, Debug)]
@@ -108,13 +110,25 @@ fn parse_profile(s: &str) -> Result<Profile> {
 
 fn destinations(o: &OutputArgs) -> Result<Vec<OscDestination>> {
     let default = parse_profile(&o.profile)?;
+    let names = o.rig.name_table()?;
     o.to.iter()
         .map(|d| {
             let (profile, addr) = match d.split_once('@') {
                 Some((p, a)) => (parse_profile(p)?, a),
                 None => (default, d.as_str()),
             };
-            let cfg = OscConfig::new(profile).with_character(&o.character);
+            let mut cfg = OscConfig::new(profile).with_character(&o.character);
+            if let Some(t) = names {
+                let shape_names = facecast_protocol::osc::ShapeNames {
+                    case: facecast_protocol::osc::NameCase::Camel,
+                    overrides: t.overrides(),
+                };
+                match &mut cfg.profile {
+                    facecast_protocol::osc::ProfileOptions::Vmc(v) => v.names = shape_names,
+                    facecast_protocol::osc::ProfileOptions::Arkit(a) => a.names = shape_names,
+                    facecast_protocol::osc::ProfileOptions::Flame(_) => {}
+                }
+            }
             Ok(OscDestination::new(addr, cfg)?)
         })
         .collect()
@@ -150,6 +164,11 @@ fn run_engine(
     let model = StreamingSynth::new(synth, FeatureOptions::default())?;
     let plan = plan(o, model.frame_multiple())?;
     let layout = model.layout();
+    // Rig adapters between the models and the sinks (identity unless asked for).
+    let mut chain = o
+        .rig
+        .chain(layout.clone(), Some(&m.bundle_path()?), m.seed)?;
+    let layout = chain.output_layout().clone();
     let mut sched = Scheduler::new(model, plan)?;
     let dests = destinations(o)?;
     let mut osc = if dests.is_empty() {
@@ -178,7 +197,15 @@ fn run_engine(
     };
     // Whatever happens, keep what was produced: the recording and the stats are written even
     // when the stream stops with an error.
-    let result = stream::run(&mut sched, source, osc.as_mut(), rec.as_mut(), &opts, stop);
+    let result = stream::run_with_hook(
+        &mut sched,
+        source,
+        osc.as_mut(),
+        rec.as_mut(),
+        &opts,
+        stop,
+        &mut |f| chain.apply(f),
+    );
     let mut stats = match result {
         Ok(s) => s,
         Err(e) => StreamStats {
@@ -200,7 +227,11 @@ fn run_engine(
         );
     }
     if let Some(p) = &o.stats {
-        std::fs::write(p, serde_json::to_string_pretty(&stats)?)
+        let mut v = serde_json::to_value(&stats)?;
+        if !chain.is_identity() {
+            v["rig"] = serde_json::to_value(chain.stats())?;
+        }
+        std::fs::write(p, serde_json::to_string_pretty(&v)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
     if !o.quiet {

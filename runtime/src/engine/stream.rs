@@ -139,10 +139,25 @@ fn spawn_feeder(
 pub fn run<M: WindowModel>(
     scheduler: &mut Scheduler<M>,
     source: Source,
+    osc: Option<&mut OscSender>,
+    recorder: Option<&mut Recorder>,
+    opts: &StreamOptions,
+    stop: &AtomicBool,
+) -> Result<StreamStats> {
+    run_with_hook(scheduler, source, osc, recorder, opts, stop, &mut Ok)
+}
+
+/// [`run`] with `hook` applied to every committed frame before the sinks (the rig adapters:
+/// FLAME fit, retargeting, blinks, smoothing). A hook error stops nothing already sent; it is
+/// returned at the end like a recorder error.
+pub fn run_with_hook<M: WindowModel>(
+    scheduler: &mut Scheduler<M>,
+    source: Source,
     mut osc: Option<&mut OscSender>,
     mut recorder: Option<&mut Recorder>,
     opts: &StreamOptions,
     stop: &AtomicBool,
+    hook: &mut dyn FnMut(facecast_protocol::Frame) -> Result<facecast_protocol::Frame>,
 ) -> Result<StreamStats> {
     let t_start = Instant::now();
     let wall_start = SystemTime::now();
@@ -167,16 +182,23 @@ pub fn run<M: WindowModel>(
             window_of_last = c.window_index;
             windows += 1;
         }
+        let frame = match hook(c.frame) {
+            Ok(f) => f,
+            Err(e) => {
+                errors.get_or_insert(e);
+                return;
+            }
+        };
         if let Some(r) = recorder.as_deref_mut() {
             if new_chunk {
-                r.mark_chunk_start(c.frame.index());
+                r.mark_chunk_start(frame.index());
             }
-            if let Err(e) = r.push(c.frame.clone()) {
+            if let Err(e) = r.push(frame.clone()) {
                 errors.get_or_insert(e);
             }
         }
         if let Some(o) = osc.as_deref_mut() {
-            o.send(c.frame, stamp, c.audio_ready);
+            o.send(frame, stamp, c.audio_ready);
         }
     };
 

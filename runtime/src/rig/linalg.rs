@@ -211,10 +211,10 @@ mod tests {
         ] {
             let r = rodrigues(w);
             let rtr = mat_mul(&transpose(&r), &r);
-            for i in 0..3 {
-                for j in 0..3 {
+            for (i, row) in rtr.iter().enumerate() {
+                for (j, v) in row.iter().enumerate() {
                     let e = if i == j { 1.0 } else { 0.0 };
-                    assert!((rtr[i][j] - e).abs() < 1e-12);
+                    assert!((v - e).abs() < 1e-12);
                 }
             }
             let d = rodrigues_derivatives(w);

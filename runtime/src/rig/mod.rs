@@ -347,3 +347,28 @@ impl AdapterChain {
         s
     }
 }
+
+/// Runs every frame of `rec` through `chain` into a new recording of the chain's output layout
+/// (header fields kept, the stages and their figures added to the metadata).
+pub fn apply_to_recording(
+    chain: &mut AdapterChain,
+    rec: &facecast_protocol::Recording,
+) -> Result<facecast_protocol::Recording> {
+    let mut header = rec.header().clone();
+    header.layout = (**chain.output_layout()).clone();
+    let mut out = facecast_protocol::Recording::new(header)
+        .map_err(|e| Error::InvalidInput(e.to_string()))?;
+    for f in rec.frames() {
+        let g = chain.apply(f.clone())?;
+        out.push(g)
+            .map_err(|e| Error::InvalidInput(e.to_string()))?;
+    }
+    if !chain.is_identity() {
+        let mut st = chain.stats();
+        // The per-frame residuals belong in --stats, not in every recording.
+        st.flame_residual_mm.clear();
+        let v = serde_json::to_value(&st).map_err(|e| Error::InvalidInput(e.to_string()))?;
+        out.metadata_mut().insert("rig".into(), v);
+    }
+    Ok(out)
+}

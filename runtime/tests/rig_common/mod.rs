@@ -133,3 +133,25 @@ pub fn random_params(rng: &mut ChaCha8Rng, n_expr: usize, max_jaw: f64) -> (Vec<
     ];
     (psi, jaw)
 }
+
+/// Writes `model` as the converter would (same tensor names and shapes).
+pub fn save_model(model: &FlameModel, path: &std::path::Path) {
+    use candle_core::{Device, Tensor};
+    let n = model.n_vertices();
+    let d = Device::Cpu;
+    let t = |v: &[f32], shape: &[usize]| Tensor::from_slice(v, shape, &d).unwrap();
+    let mut m = std::collections::HashMap::new();
+    m.insert("v_template", t(model.v_template(), &[n, 3]));
+    m.insert("shapedirs", t(model.shapedirs(), &[n, 3, model.n_shape()]));
+    m.insert("exprdirs", t(model.exprdirs(), &[n, 3, model.n_expr()]));
+    m.insert("posedirs", t(model.posedirs(), &[n, 3, 36]));
+    m.insert("J_regressor", t(model.j_regressor(), &[5, n]));
+    m.insert("weights", t(model.weights(), &[n, 5]));
+    let parents: Vec<i64> = model
+        .parents()
+        .iter()
+        .map(|p| p.map_or(-1, |q| q as i64))
+        .collect();
+    m.insert("parents", Tensor::from_slice(&parents, 5, &d).unwrap());
+    candle_core::safetensors::save(&m, path).unwrap();
+}
