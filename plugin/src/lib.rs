@@ -63,25 +63,39 @@ struct Realtime {
 }
 
 impl Realtime {
+    /// Queues a control for the worker. A pending gap is announced first, so that controls and
+    /// samples reach the worker in stream order.
     fn control(&mut self, c: Control, shared: &Shared) {
-        if self.controls.push(c).is_err() {
+        if !self.announce_gap() || self.controls.push(c).is_err() {
             shared.lost_controls.fetch_add(1, Ordering::Relaxed);
         }
+    }
+
+    /// Tells the worker about samples dropped since the last announcement; false when the control
+    /// ring is full (the gap stays pending).
+    fn announce_gap(&mut self) -> bool {
+        if self.gap == 0 {
+            return true;
+        }
+        let at = self.pos - self.gap;
+        let samples = self.gap;
+        if self.controls.push(Control::Gap { at, samples }).is_err() {
+            return false;
+        }
+        self.gap = 0;
+        true
     }
 
     /// Hands the block's mono downmix to the ring (or counts it as dropped).
     fn hand_over(&mut self, channels: &[&mut [f32]], shared: &Shared) {
         let n = channels.first().map_or(0, |c| c.len());
-        if self.gap > 0 && self.controls.slots() > 0 && self.audio.slots() > 0 {
-            let at = self.pos - self.gap;
-            let samples = self.gap;
-            self.control(Control::Gap { at, samples }, shared);
-            self.gap = 0;
-        }
-        let fit = if self.gap > 0 {
-            0
+        // While samples are being dropped the gap stays open; once there is room again it is
+        // announced and the samples follow it.
+        let room = self.audio.slots();
+        let fit = if room > 0 && self.announce_gap() {
+            n.min(room)
         } else {
-            n.min(self.audio.slots())
+            0
         };
         if let Ok(chunk) = self.audio.write_chunk_uninit(fit) {
             let scale = 1.0 / channels.len().max(1) as f32;
@@ -305,7 +319,8 @@ impl Plugin for Facecast {
             rt.control(c, shared);
             rt.next_anchor = rt.pos + (rt.sample_rate * ANCHOR_EVERY_S) as u64;
         } else if !rt.offline && rt.pos >= rt.next_anchor {
-            if rt.controls.slots() > CONTROL_RESERVE {
+            // No anchors while samples are being dropped: the stall is the worker's, not time's.
+            if rt.gap == 0 && rt.controls.slots() > CONTROL_RESERVE {
                 let c = Control::Anchor {
                     at: rt.pos,
                     wall_ns: wall_ns(),
