@@ -534,23 +534,36 @@ impl FlameFit {
                 }
             }
         });
-        // One pass over E: Eᵀ r' (gradient) and Eᵀ C (cross block).
-        let mut g_psi = vec![0.0f64; k];
+        // One pass over E: Eᵀ r' (gradient) and Eᵀ C (cross block), as four f32 axpys per row
+        // (contiguous, so they vectorise; f32 sums over 3N rows are accurate to ~1e-6 relative,
+        // far below what a Gauss-Newton step needs).
+        let mut acc = vec![0.0f32; 4 * k];
+        {
+            let (a0, rest) = acc.split_at_mut(k);
+            let (a1, rest) = rest.split_at_mut(k);
+            let (a2, a3) = rest.split_at_mut(k);
+            for rrow in 0..3 * self.n {
+                let er = &self.e[rrow * k..(rrow + 1) * k];
+                let (rv, c0, c1, c2) = (
+                    rres[rrow] as f32,
+                    cmat[rrow * 3] as f32,
+                    cmat[rrow * 3 + 1] as f32,
+                    cmat[rrow * 3 + 2] as f32,
+                );
+                for m in 0..k {
+                    let ev = er[m];
+                    a0[m] += ev * rv;
+                    a1[m] += ev * c0;
+                    a2[m] += ev * c1;
+                    a3[m] += ev * c2;
+                }
+            }
+        }
+        let mut g_psi: Vec<f64> = acc[..k].iter().map(|&v| v as f64).collect();
         let mut h_pw = vec![0.0f64; k * 3];
-        for rrow in 0..3 * self.n {
-            let er = &self.e[rrow * k..(rrow + 1) * k];
-            let (rv, c0, c1, c2) = (
-                rres[rrow],
-                cmat[rrow * 3],
-                cmat[rrow * 3 + 1],
-                cmat[rrow * 3 + 2],
-            );
-            for (m, &ev) in er.iter().enumerate() {
-                let ev = ev as f64;
-                g_psi[m] += ev * rv;
-                h_pw[m * 3] += ev * c0;
-                h_pw[m * 3 + 1] += ev * c1;
-                h_pw[m * 3 + 2] += ev * c2;
+        for m in 0..k {
+            for kk in 0..3 {
+                h_pw[m * 3 + kk] = acc[(kk + 1) * k + m] as f64;
             }
         }
         self.rres = rres;
