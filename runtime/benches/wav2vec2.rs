@@ -124,6 +124,11 @@ fn main() {
         DType::F32,
         &Device::Cpu,
     );
+    // The same weights with the transformer linears on the general GEMM: the in-run baseline
+    // of the packed AVX-512 kernel (kernels::packed).
+    facecast_runtime::kernels::packed::set_packing_enabled(false);
+    let unpacked = Wav2Vec2Model::load(vb.clone(), &cfg).expect("model");
+    facecast_runtime::kernels::packed::set_packing_enabled(true);
     let model = Wav2Vec2Model::load(vb, &cfg).expect("model");
     println!(
         "wav2vec2-base, random weights, f32, {} rayon threads, backend: {}",
@@ -143,13 +148,19 @@ fn main() {
         offline_table(&model, &cfg, "gemm crate only (baseline)");
         facecast_runtime::kernels::set_blas_enabled(true);
     }
+    offline_table(
+        &unpacked,
+        &cfg,
+        "transformer linears on the general GEMM (baseline)",
+    );
+    drop(unpacked);
     let one_s = offline_table(
         &model,
         &cfg,
         if cfg!(feature = "openblas") {
-            "OpenBLAS"
+            "packed linears + OpenBLAS"
         } else {
-            "gemm crate"
+            "packed linears (AVX-512 when the CPU has it) + gemm crate"
         },
     );
 

@@ -5,6 +5,7 @@
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
+use facecast_runtime::kernels::packed::PackedLinear;
 use facecast_runtime::kernels::{sgemm, MatMut, MatRef};
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -34,8 +35,10 @@ fn main() {
             "gemm crate"
         }
     );
-    println!("| shape (m×k · (n×k)ᵀ) | ours ms | GFLOP/s | candle matmul ms | GFLOP/s |");
-    println!("|---|---|---|---|---|");
+    println!(
+        "| shape (m×k · (n×k)ᵀ) | sgemm ms | GFLOP/s | packed linear ms | GFLOP/s | candle matmul ms | GFLOP/s |"
+    );
+    println!("|---|---|---|---|---|---|---|");
     for (m, k, n) in [
         (49, 768, 3072),
         (49, 3072, 768),
@@ -59,6 +62,8 @@ fn main() {
                 false,
             )
         });
+        let lin = PackedLinear::new(w.clone(), vec![0.0; n], k, n);
+        let packed = time_ms(21, || lin.forward_into(&a, m, &mut c));
         let ta = Tensor::from_vec(a.clone(), (m, k), &Device::Cpu).unwrap();
         let tw = Tensor::from_vec(w.clone(), (n, k), &Device::Cpu).unwrap();
         let cand = time_ms(21, || {
@@ -66,8 +71,9 @@ fn main() {
         });
         let fl = 2.0 * (m * n * k) as f64 / 1e9;
         println!(
-            "| {m}×{k} · ({n}×{k})ᵀ | {ours:.2} | {:.0} | {cand:.2} | {:.0} |",
+            "| {m}×{k} · ({n}×{k})ᵀ | {ours:.2} | {:.0} | {packed:.2} | {:.0} | {cand:.2} | {:.0} |",
             fl / ours * 1e3,
+            fl / packed * 1e3,
             fl / cand * 1e3
         );
     }

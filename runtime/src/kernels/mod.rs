@@ -9,6 +9,7 @@
 pub mod act;
 pub mod gemm;
 pub mod norm;
+pub mod packed;
 
 pub use gemm::{sgemm, sgemm_serial, MatMut, MatRef};
 

@@ -3,13 +3,13 @@
 //! A strided conv on time-major `[T, C]` data is one matrix multiply without im2col:
 //! output row t reads the contiguous input span `[t·s·C, (t·s + k)·C)`, so the lhs is a
 //! view with row stride `s·C` (overlapping when k > s). The weight is permuted once to
-//! `[out, k, in]` to match.
+//! `[out, k, in]` to match and held as a [`PackedLinear`].
 
 use super::encoder::Timer;
 use super::{Loader, Norm, Wav2Vec2Config};
 use crate::kernels::act::Activation;
 use crate::kernels::norm::{channel_mean_rstd, layer_norm_rows, normalize_columns};
-use crate::kernels::{sgemm, MatMut, MatRef};
+use crate::kernels::packed::PackedLinear;
 use crate::{Error, Result};
 
 pub(crate) enum ConvNorm {
@@ -21,9 +21,8 @@ pub(crate) enum ConvNorm {
 }
 
 pub(crate) struct ConvLayer {
-    /// `[out, k·in]` (taps outer, channels inner).
-    w: Vec<f32>,
-    bias: Option<Vec<f32>>,
+    /// Weight `[out, k·in]` (taps outer, channels inner) and bias (zeros without one).
+    lin: PackedLinear,
     pub norm: ConvNorm,
     pub cin: usize,
     pub cout: usize,
@@ -46,35 +45,8 @@ impl ConvLayer {
         }
         let t_out = (t_in - self.k) / self.s + 1;
         let mut out = vec![0f32; t_out * self.cout];
-        let kc = self.k * self.cin;
-        // Split the taps into groups of at most `s`, so the lhs rows do not overlap
-        // (BLAS requires lda ≥ cols); each group is one multiply, accumulated.
-        let mut j0 = 0;
-        while j0 < self.k {
-            let j1 = (j0 + self.s).min(self.k);
-            let a = MatRef::strided(
-                x,
-                j0 * self.cin,
-                t_out,
-                (j1 - j0) * self.cin,
-                self.s * self.cin,
-                1,
-            );
-            let b = MatRef::strided(
-                &self.w,
-                j0 * self.cin,
-                self.cout,
-                (j1 - j0) * self.cin,
-                kc,
-                1,
-            )
-            .t();
-            sgemm(a, b, MatMut::new(&mut out, t_out, self.cout), j0 > 0);
-            j0 = j1;
-        }
-        if let Some(b) = &self.bias {
-            crate::kernels::norm::add_bias_rows(&mut out, b);
-        }
+        self.lin
+            .forward_strided(x, t_out, self.s * self.cin, &mut out);
         out
     }
 }
@@ -122,9 +94,9 @@ impl FeatureEncoder {
                     ConvNorm::Layer(ld.norm(&format!("{p}.layer_norm"), cout)?)
                 }
             };
+            let bias = bias.unwrap_or_else(|| vec![0.0; cout]);
             layers.push(ConvLayer {
-                w: wp,
-                bias,
+                lin: PackedLinear::new(wp, bias, k * cin, cout),
                 norm,
                 cin,
                 cout,

@@ -4,7 +4,8 @@
 use super::{Linear, Loader, Norm, Wav2Vec2Config};
 use crate::kernels::act::Activation;
 use crate::kernels::norm::{add_assign, add_bias_rows, layer_norm_rows, softmax_rows};
-use crate::kernels::{sgemm, sgemm_serial, MatMut, MatRef};
+use crate::kernels::packed::PackedLinear;
+use crate::kernels::{sgemm_serial, MatMut, MatRef};
 use crate::{Error, Result};
 use rayon::prelude::*;
 
@@ -44,16 +45,12 @@ impl Timer {
 }
 
 /// `y[T, out] = x[T, in]·Wᵀ + b`.
-pub(crate) fn linear(l: &Linear, x: &[f32], t: usize) -> Vec<f32> {
-    let mut y = vec![0f32; t * l.out];
-    sgemm(
-        MatRef::new(x, t, l.inp),
-        MatRef::new(&l.w, l.out, l.inp).t(),
-        MatMut::new(&mut y, t, l.out),
-        false,
-    );
-    add_bias_rows(&mut y, &l.b);
-    y
+fn linear(l: &PackedLinear, x: &[f32], t: usize) -> Vec<f32> {
+    l.forward(x, t)
+}
+
+fn packed(l: Linear) -> PackedLinear {
+    PackedLinear::new(l.w, l.b, l.inp, l.out)
 }
 
 /// `Conv1d(C, C, k, padding=k/2, groups=G)` with weight norm over dim 2, then SamePad
@@ -171,17 +168,17 @@ impl PosConv {
 struct Layer {
     /// q, k, v fused into `[3C, C]`; q pre-scaled by head_dim^-½ (HF scales q after the
     /// projection; folding it into the weights is exact for power-of-two head dims).
-    qkv: Linear,
-    out: Linear,
+    qkv: PackedLinear,
+    out: PackedLinear,
     ln1: Norm,
-    ff1: Linear,
-    ff2: Linear,
+    ff1: PackedLinear,
+    ff2: PackedLinear,
     ln2: Norm,
 }
 
 pub(crate) struct Encoder {
     fp_ln: Norm,
-    proj: Linear,
+    proj: PackedLinear,
     pos: PosConv,
     ln: Norm,
     layers: Vec<Layer>,
@@ -224,30 +221,25 @@ impl Encoder {
             b.extend_from_slice(&k.b);
             b.extend_from_slice(&v.b);
             layers.push(Layer {
-                qkv: Linear {
-                    w,
-                    b,
-                    inp: c,
-                    out: 3 * c,
-                },
-                out: ld.linear(&format!("{p}.attention.out_proj"), c, c)?,
+                qkv: PackedLinear::new(w, b, c, 3 * c),
+                out: packed(ld.linear(&format!("{p}.attention.out_proj"), c, c)?),
                 ln1: ld.norm(&format!("{p}.layer_norm"), c)?,
-                ff1: ld.linear(
+                ff1: packed(ld.linear(
                     &format!("{p}.feed_forward.intermediate_dense"),
                     c,
                     cfg.intermediate_size,
-                )?,
-                ff2: ld.linear(
+                )?),
+                ff2: packed(ld.linear(
                     &format!("{p}.feed_forward.output_dense"),
                     cfg.intermediate_size,
                     c,
-                )?,
+                )?),
                 ln2: ld.norm(&format!("{p}.final_layer_norm"), c)?,
             });
         }
         Ok(Self {
             fp_ln: ld.norm("feature_projection.layer_norm", cd)?,
-            proj: ld.linear("feature_projection.projection", cd, c)?,
+            proj: packed(ld.linear("feature_projection.projection", cd, c)?),
             pos: PosConv::load(ld, cfg)?,
             ln: ld.norm("encoder.layer_norm", c)?,
             layers,
