@@ -86,6 +86,10 @@ def as_array(obj, key):
         st = getattr(obj, "_state", None)
         if isinstance(st, dict) and isinstance(st.get("x"), np.ndarray):
             return st["x"]
+        # Other chumpy versions: the one array in the state, if there is exactly one.
+        arrays = [v for v in st.values() if isinstance(v, np.ndarray)] if isinstance(st, dict) else []
+        if len(arrays) == 1:
+            return arrays[0]
         for a in getattr(obj, "_args", ()):
             if isinstance(a, np.ndarray):
                 return a

@@ -78,7 +78,7 @@ fn gauss_newton_recovers_expression_and_jaw_exactly() {
 }
 
 #[test]
-fn linear_solve_alone_is_close_and_two_iterations_suffice() {
+fn linear_solve_alone_is_close_and_one_or_two_iterations_refine_it() {
     let lin = run_fit(50, 50, 0, 8, 3e-3);
     eprintln!(
         "K=50 linear: max residual {:.3} mm, max |Δψ| {:.4}, max |Δjaw| {:.4} rad",
@@ -91,6 +91,12 @@ fn linear_solve_alone_is_close_and_two_iterations_suffice() {
         "linear residual {} mm",
         lin.residual_mm
     );
+    let gn1 = run_fit(50, 50, 1, 8, 3e-3);
+    eprintln!(
+        "K=50 GN 1: max residual {:.2e} mm, max |Δψ| {:.2e}, max |Δjaw| {:.2e} rad",
+        gn1.residual_mm, gn1.expr_max, gn1.jaw_max
+    );
+    assert!(gn1.residual_mm < lin.residual_mm / 10.0);
     let gn2 = run_fit(50, 50, 2, 8, 3e-3);
     eprintln!(
         "K=50 GN 2: max residual {:.2e} mm, max |Δψ| {:.2e}, max |Δjaw| {:.2e} rad",

@@ -26,8 +26,9 @@ pub struct RigArgs {
     /// FLAME expression coefficients to fit (with --flame).
     #[arg(long, default_value_t = 50)]
     pub expression: usize,
-    /// Gauss-Newton iterations after the linear FLAME solve (0 = linear only).
-    #[arg(long, default_value_t = 2)]
+    /// Gauss-Newton iterations after the linear FLAME solve (0 = linear only; one takes the
+    /// synthetic test's 0.35 rad jaw from ~0.8 mm to ~0.002 mm residual).
+    #[arg(long, default_value_t = 1)]
     pub flame_gn: usize,
     /// Subject's neutral mesh (`template` tensor, safetensors) the vertices move around.
     /// Default: the model bundle's face template; without one the output is a displacement.

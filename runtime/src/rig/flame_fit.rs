@@ -55,7 +55,7 @@ impl Default for FitConfig {
     fn default() -> Self {
         Self {
             expressions: 50,
-            gauss_newton: 2,
+            gauss_newton: 1,
             ridge: 1e-9,
             shape_count: 300,
         }
