@@ -243,7 +243,7 @@ pub fn decode_packet(bytes: &[u8]) -> Result<OscPacket> {
     if bytes.is_empty() {
         return Err(Error::Malformed("empty datagram".into()));
     }
-    if bytes.len() % 4 != 0 {
+    if !bytes.len().is_multiple_of(4) {
         return Err(Error::Malformed(format!(
             "datagram length {} is not a multiple of 4",
             bytes.len()
@@ -298,7 +298,7 @@ fn check_structure(b: &[u8], depth: usize) -> Result<()> {
                     "bundle element of {size} bytes runs past the end of the datagram"
                 ))
             })?;
-        if size == 0 || size % 4 != 0 {
+        if size == 0 || !size.is_multiple_of(4) {
             return Err(Error::Malformed(format!(
                 "bundle element size {size} is not a positive multiple of 4"
             )));

@@ -75,7 +75,7 @@ pub fn read_wav(path: &Path) -> Result<AudioClip> {
             ),
         ));
     }
-    if samples.len() % channels != 0 {
+    if !samples.len().is_multiple_of(channels) {
         return Err(file_err(path, "the file ends in the middle of a frame"));
     }
     Ok(AudioClip {

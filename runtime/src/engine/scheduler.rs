@@ -86,7 +86,7 @@ pub struct Scheduler<M: WindowModel> {
 impl<M: WindowModel> Scheduler<M> {
     pub fn new(model: M, plan: WindowPlan) -> Result<Self> {
         let m = model.frame_multiple();
-        if plan.window() % m != 0 {
+        if !plan.window().is_multiple_of(m) {
             return Err(Error::Config(format!(
                 "window of {} frames is not a multiple of the model's {m}",
                 plan.window()
@@ -148,7 +148,7 @@ impl<M: WindowModel> Scheduler<M> {
     /// Changes the geometry between windows (adaptation). The new window must fit the model.
     pub fn set_plan(&mut self, plan: WindowPlan) -> Result<()> {
         let m = self.model.frame_multiple();
-        if plan.window() % m != 0 {
+        if !plan.window().is_multiple_of(m) {
             return Err(Error::Config(format!(
                 "window of {} frames is not a multiple of the model's {m}",
                 plan.window()

@@ -254,7 +254,7 @@ impl Norm {
             }
             NormKind::Group | NormKind::Layer => {
                 let groups = if kind == NormKind::Group { 32 } else { 1 };
-                if channels % groups != 0 {
+                if !channels.is_multiple_of(groups) {
                     return Err(Error::Config(format!(
                         "GroupNorm with {groups} groups needs a channel count divisible by {groups}, got {channels}"
                     )));
@@ -767,7 +767,7 @@ pub fn check_btc(
 /// Frame count must be divisible by `2^levels` (each level halves the time axis).
 pub fn check_frames(frames: usize, levels: usize) -> Result<()> {
     let f = 1usize << levels;
-    if frames == 0 || frames % f != 0 {
+    if frames == 0 || !frames.is_multiple_of(f) {
         return Err(Error::InvalidInput(format!(
             "the number of frames ({frames}) must be a positive multiple of {f} for a U-Net with {levels} level(s)"
         )));

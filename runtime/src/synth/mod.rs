@@ -279,7 +279,7 @@ impl Holistic {
     ) -> Result<Vec<f32>> {
         let frames = face_known.len();
         let ch = self.layout.len();
-        if frames == 0 || frames % self.multiple != 0 {
+        if frames == 0 || !frames.is_multiple_of(self.multiple) {
             return Err(Error::InvalidInput(format!(
                 "a window of {frames} frames is not a positive multiple of {}",
                 self.multiple

@@ -126,14 +126,14 @@ impl TrainConfig {
             }
         }
         let f = 1usize << (self.ch_multi.len().max(1) - 1);
-        if self.window % f != 0 {
+        if !self.window.is_multiple_of(f) {
             return bad(format!(
                 "face window {} must be a multiple of {f}",
                 self.window
             ));
         }
         let f = 1usize << (self.head_ch_multi.len().max(1) - 1);
-        if self.head_window % f != 0 {
+        if !self.head_window.is_multiple_of(f) {
             return bad(format!(
                 "head window {} must be a multiple of {f}",
                 self.head_window

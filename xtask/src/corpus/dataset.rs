@@ -729,7 +729,7 @@ pub fn build(args: &CorpusArgs) -> Result<String> {
                             .map_err(|_| anyhow!("result lock poisoned"))?
                             .push((p, entries, stats));
                         let d = done.fetch_add(1, Ordering::SeqCst) + 1;
-                        if d % 25 == 0 || d == total {
+                        if d.is_multiple_of(25) || d == total {
                             eprintln!(
                                 "corpus: {d}/{total} clips ({:.1} s)",
                                 started.elapsed().as_secs_f64()

@@ -213,7 +213,7 @@ impl Wav2Vec2Config {
         }
         if self.hidden_size == 0
             || self.num_attention_heads == 0
-            || self.hidden_size % self.num_attention_heads != 0
+            || !self.hidden_size.is_multiple_of(self.num_attention_heads)
         {
             return bad(format!(
                 "hidden_size {} is not divisible by num_attention_heads {}",
@@ -221,7 +221,7 @@ impl Wav2Vec2Config {
             ));
         }
         let g = self.num_conv_pos_embedding_groups;
-        if g == 0 || self.hidden_size % g != 0 || self.num_conv_pos_embeddings == 0 {
+        if g == 0 || !self.hidden_size.is_multiple_of(g) || self.num_conv_pos_embeddings == 0 {
             return bad(format!(
                 "num_conv_pos_embedding_groups {g} must divide hidden_size {} and num_conv_pos_embeddings ({}) be positive",
                 self.hidden_size, self.num_conv_pos_embeddings
