@@ -120,6 +120,43 @@ fn bad_maps_name_what_is_wrong() {
 }
 
 /// Random ground-truth map FLAME(6 expr + jaw) → 5 unbounded expression-like targets.
+#[test]
+fn an_arkit_to_flame_103_by_51_matrix_makes_a_flame_layout() {
+    // The shape of the ARKit → FLAME matrices users exchange (PantoMatrix #130): 100 expression
+    // coefficients + 3 jaw axis-angle values from 51 ARKit shapes (all but tongueOut).
+    let columns: Vec<String> = facecast_protocol::ARKIT_NAMES[..51]
+        .iter()
+        .map(|n| format!("arkit.{n}"))
+        .collect();
+    let mut rows: Vec<String> = (0..100).map(|i| format!("expression.{i}")).collect();
+    rows.extend(["jaw.x", "jaw.y", "jaw.z"].map(String::from));
+    let matrix: Vec<Vec<f32>> = (0..103)
+        .map(|r| (0..51).map(|c| if r == c { 3.0 } else { 0.0 }).collect())
+        .collect();
+    let m = MapFile {
+        format: "facecast-map".into(),
+        version: 1,
+        rows,
+        columns,
+        matrix,
+        offset: vec![],
+        pass: vec!["neck".into()],
+        metadata: Default::default(),
+    };
+    let input = Arc::new(Layout::new(vec![Group::Jaw, Group::Arkit, Group::Neck]).unwrap());
+    let map = LinearMap::new(&m, input.clone()).unwrap();
+    assert_eq!(
+        map.output_layout().groups(),
+        &[Group::Expression { count: 100 }, Group::Neck, Group::Jaw]
+    );
+    let mut v = vec![0.0f32; input.len()];
+    v[3 + 7] = 0.8; // eyeBlinkRight → expression.7
+    let out = map.apply(&Frame::new(input, 0, 0.0, v).unwrap()).unwrap();
+    // 3 × 0.8: expression coefficients are not clamped to ARKit's [0, 1].
+    assert!((out.group(GroupKind::Expression).unwrap()[7] - 2.4).abs() < 1e-6);
+    assert!(out.group(GroupKind::Jaw).unwrap().iter().all(|x| *x == 0.0));
+}
+
 /// Source layout, target layout, source rows, target rows, true matrix then offset.
 type Paired = (
     Arc<Layout>,
