@@ -311,8 +311,8 @@ impl Engine {
                 }
             }
             // Once deactivated, only the queued audio is left to finish, with the settings it
-            // was played with.
-            if !disconnected {
+            // was played with (an offline render can end before the model is even loaded).
+            if !disconnected || self.model_settings.is_none() {
                 self.refresh();
             }
             if !self.setup.offline {

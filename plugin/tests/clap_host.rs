@@ -473,7 +473,12 @@ fn clap_offline_bounce_sends_every_frame_in_order() {
     let second = frames_for(n - jump_block, rate) as usize;
     let second_first =
         ((100.0 + (jump_block - jump_at) as f64 / rate as f64) * 30.0).round() as u64;
-    let frames = rx.settle(Duration::from_secs(3), Duration::from_secs(120));
+    // Frames leave in order, so once the last one is in, all are.
+    let last = second_first + second as u64 - 1;
+    let frames = rx.wait_until(
+        |f| f.last().is_some_and(|f| f.frame.index() >= last),
+        Duration::from_secs(300),
+    );
     let split = frames
         .iter()
         .position(|f| f.frame.index() >= second_first)

@@ -99,7 +99,11 @@ fn process_never_allocates_and_a_stalled_worker_never_stalls_it() {
     // The engine came back and kept the host's time through the drops: the last run of frames
     // is unbroken and ends with the audio, 8 s into the timeline (within a frame: the run starts
     // wherever the engine caught up).
-    let frames = rx.settle(Duration::from_secs(2), Duration::from_secs(60));
+    let end = frames_for(n, rate as u32);
+    let frames = rx.wait_until(
+        |f| f.last().is_some_and(|f| f.frame.index() + 1 >= end),
+        Duration::from_secs(120),
+    );
     eprintln!(
         "state {:?}, frames sent {}, skipped {}, error `{}`",
         p.shared().state(),
@@ -108,7 +112,6 @@ fn process_never_allocates_and_a_stalled_worker_never_stalls_it() {
         p.facecast_params().error()
     );
     let last = frames.last().expect("no frame after the worker resumed");
-    let end = frames_for(n, rate as u32);
     assert!(
         (end - 1..=end).contains(&last.frame.index()),
         "last frame {} for {end} frames of timeline",

@@ -123,6 +123,19 @@ impl Receiver {
         self.frames.lock().unwrap().clone()
     }
 
+    /// Waits until the frames received satisfy `done` (or `timeout`), then returns them.
+    pub fn wait_until(
+        &self,
+        done: impl Fn(&[DecodedFrame]) -> bool,
+        timeout: Duration,
+    ) -> Vec<DecodedFrame> {
+        let t0 = Instant::now();
+        while !done(&self.frames.lock().unwrap()) && t0.elapsed() < timeout {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        self.frames.lock().unwrap().clone()
+    }
+
     /// Waits until no frame came for `quiet`, then returns them.
     pub fn settle(&self, quiet: Duration, timeout: Duration) -> Vec<DecodedFrame> {
         let t0 = Instant::now();
