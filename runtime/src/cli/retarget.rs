@@ -26,12 +26,13 @@ pub struct RigArgs {
     /// FLAME expression coefficients to fit (with --flame).
     #[arg(long, default_value_t = 50)]
     pub expression: usize,
-    /// Gauss-Newton iterations after the linear FLAME solve (0 = linear only; one takes the
-    /// synthetic test's 0.35 rad jaw from ~0.8 mm to ~0.002 mm residual).
+    /// Gauss-Newton iterations after the linear FLAME solve (0 = linear only; on the synthetic
+    /// test one takes the worst residual, at a 0.35 rad jaw, from 0.6 mm to 0.001 mm).
     #[arg(long, default_value_t = 1)]
     pub flame_gn: usize,
     /// Subject's neutral mesh (`template` tensor, safetensors) the vertices move around.
-    /// Default: the model bundle's face template; without one the output is a displacement.
+    /// Default for render/stream/live: the model bundle's face template (without one the model
+    /// outputs displacements); for `retarget apply`: FLAME's own template.
     #[arg(long, value_name = "FILE")]
     pub flame_template: Option<PathBuf>,
     /// Keep the vertices group next to the fitted FLAME groups.
