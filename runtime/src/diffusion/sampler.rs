@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::noise::NoiseSource;
 use super::schedule::{space_timesteps, NoiseSchedule, Schedule};
+use crate::kernels::tensor::Values;
 use crate::{Error, Result};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -183,42 +184,6 @@ fn append_flag(x: &Tensor) -> Result<Tensor> {
     let (b, t, _) = x.dims3()?;
     let z = Tensor::zeros((b, t, 1), DType::F32, x.device())?;
     Ok(Tensor::cat(&[x, &z], 2)?)
-}
-
-/// A tensor's values in row-major order, read in place from its CPU storage when it is a
-/// contiguous tensor of that type (the usual case), else from a converted copy.
-enum Values<'a, T> {
-    // candle's storage read guard (a lock_api type), held while the slice is in use.
-    Borrowed(
-        Box<dyn std::ops::Deref<Target = candle_core::Storage> + 'a>,
-        usize,
-        usize,
-    ),
-    Owned(Vec<T>),
-}
-
-impl<T: candle_core::WithDType> Values<'_, T> {
-    fn of(t: &Tensor) -> Result<Values<'_, T>> {
-        if t.dtype() == T::DTYPE && t.device().is_cpu() {
-            let (storage, layout) = t.storage_and_layout();
-            if let Some((a, b)) = layout.contiguous_offsets() {
-                return Ok(Values::Borrowed(Box::new(storage), a, b));
-            }
-        }
-        Ok(Values::Owned(
-            t.flatten_all()?.to_dtype(T::DTYPE)?.to_vec1::<T>()?,
-        ))
-    }
-
-    fn as_slice(&self) -> Result<&[T]> {
-        match self {
-            Values::Borrowed(g, a, b) => match &***g {
-                candle_core::Storage::Cpu(c) => Ok(&T::cpu_storage_as_slice(c)?[*a..*b]),
-                _ => Err(Error::InvalidInput("tensor is not on the CPU".into())),
-            },
-            Values::Owned(v) => Ok(v),
-        }
-    }
 }
 
 fn flat(t: &Tensor) -> Result<Vec<f32>> {

@@ -10,6 +10,7 @@ pub mod act;
 pub mod gemm;
 pub mod norm;
 pub mod packed;
+pub(crate) mod tensor;
 
 pub use gemm::{sgemm, sgemm_serial, MatMut, MatRef};
 

@@ -165,6 +165,12 @@ pub fn set_packing_enabled(on: bool) {
     PACKING.store(on, Ordering::Relaxed);
 }
 
+/// Whether [`PackedLinear::new`] would pack here (AVX-512 present and packing enabled); callers
+/// that keep their own copy of a weight use it to skip a second, unpacked one.
+pub fn available() -> bool {
+    avx512()
+}
+
 fn avx512() -> bool {
     if !PACKING.load(Ordering::Relaxed) {
         return false;

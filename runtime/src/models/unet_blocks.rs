@@ -9,6 +9,8 @@ use std::sync::Mutex;
 use candle_core::{DType, Device, Tensor, D};
 use serde::{Deserialize, Serialize};
 
+use crate::kernels::packed::{self, PackedLinear};
+use crate::kernels::tensor::Values;
 use crate::{Error, Result};
 
 /// Named tensors of a checkpoint, with shape-checked access and a record of what was used, so a
@@ -653,6 +655,9 @@ impl TimeEmbedding {
 pub struct FrameLinear {
     weight_t: Tensor,
     bias: Option<Tensor>,
+    /// The same map on the packed kernel, for inference (built when the weights are constants
+    /// and the CPU has the kernel; training's variables keep the autograd path).
+    packed: Option<PackedLinear>,
 }
 
 impl FrameLinear {
@@ -670,10 +675,7 @@ impl FrameLinear {
         } else {
             None
         };
-        Ok(Self {
-            weight_t: weight.t()?.contiguous()?,
-            bias,
-        })
+        Self::build(weight, bias, c_in, c_out)
     }
 
     /// From a 1×1 Conv1d weight `[out, in, 1]`: same map, applied per frame.
@@ -686,9 +688,29 @@ impl FrameLinear {
     ) -> Result<Self> {
         let weight = w.get(&format!("{prefix}.weight"), &[c_out, c_in, 1], dev)?;
         let bias = w.get(&format!("{prefix}.bias"), &[c_out], dev)?;
+        Self::build(weight.reshape((c_out, c_in))?, Some(bias), c_in, c_out)
+    }
+
+    /// `weight`: `[out, in]`.
+    fn build(weight: Tensor, bias: Option<Tensor>, c_in: usize, c_out: usize) -> Result<Self> {
+        let constant = !weight.is_variable() && bias.as_ref().is_none_or(|b| !b.is_variable());
+        let packed = if constant && weight.device().is_cpu() && packed::available() {
+            let b = match &bias {
+                Some(b) => b.to_dtype(DType::F32)?.to_vec1::<f32>()?,
+                None => vec![0.0; c_out],
+            };
+            let wv = weight
+                .to_dtype(DType::F32)?
+                .flatten_all()?
+                .to_vec1::<f32>()?;
+            Some(PackedLinear::new(wv, b, c_in, c_out))
+        } else {
+            None
+        };
         Ok(Self {
-            weight_t: weight.reshape((c_out, c_in))?.t()?.contiguous()?,
-            bias: Some(bias),
+            weight_t: weight.t()?.contiguous()?,
+            bias,
+            packed,
         })
     }
 
@@ -703,6 +725,19 @@ impl FrameLinear {
     /// `x`: `(B, T, in)` → `(B, T, out)`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (b, t, c) = x.dims3()?;
+        if let Some(p) = &self.packed {
+            if !x.track_op() && x.dtype() == DType::F32 && x.device().is_cpu() {
+                if c != p.inp() {
+                    return Err(Error::InvalidInput(format!(
+                        "frame linear expects {} input channels, got {c}",
+                        p.inp()
+                    )));
+                }
+                let v = Values::<f32>::of(x)?;
+                let y = p.forward(v.as_slice()?, b * t);
+                return Ok(Tensor::from_vec(y, (b, t, p.out()), x.device())?);
+            }
+        }
         let y = x.reshape((b * t, c))?.matmul(&self.weight_t)?;
         let y = match &self.bias {
             Some(bias) => y.broadcast_add(bias)?,
