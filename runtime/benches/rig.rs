@@ -54,6 +54,7 @@ fn main() {
         })
         .collect();
     println!("rig adapters, {N} vertices, one core; medians");
+    println!("(frames made with 100 expression coefficients and jaw up to 0.35 rad: a K=50 fit leaves the other 50 as residual)");
     let pose = [
         0.0f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
     ];
