@@ -83,7 +83,7 @@ impl FlameModel {
     /// Validates the parts: sizes agree, values are finite, the tree has one root (joint 0) and
     /// every parent precedes its child, and there are FLAME's 5 joints.
     pub fn from_parts(p: FlameParts) -> Result<FlameModel> {
-        if p.v_template.is_empty() || p.v_template.len() % 3 != 0 {
+        if p.v_template.is_empty() || !p.v_template.len().is_multiple_of(3) {
             return Err(Error::InvalidInput(format!(
                 "FLAME v_template has {} values, not a positive multiple of 3",
                 p.v_template.len()
