@@ -170,6 +170,8 @@ fn run_engine(
         .chain(layout.clone(), Some(&m.bundle_path()?), m.seed)?;
     let layout = chain.output_layout().clone();
     let mut sched = Scheduler::new(model, plan)?;
+    // The scheduler may lengthen the context to the models' shortest window.
+    let plan = sched.plan();
     let dests = destinations(o)?;
     let mut osc = if dests.is_empty() {
         None

@@ -40,6 +40,11 @@ pub trait WindowModel: Send {
     fn layout(&self) -> Arc<Layout>;
     /// Window lengths must be a multiple of this (2^levels of the U-Nets).
     fn frame_multiple(&self) -> usize;
+    /// Shortest window the model accepts (e.g. reflect padding needs 2 frames at the deepest
+    /// level). Shorter plans get more context frames: compute, not latency.
+    fn min_window(&self) -> usize {
+        self.frame_multiple()
+    }
     /// Audio before a window's first frame that the model wants to see (feature context).
     fn audio_context_samples(&self) -> u64 {
         0
@@ -83,15 +88,28 @@ pub struct Scheduler<M: WindowModel> {
     max_context_deviation: f32,
 }
 
+/// Checks `plan` against the model's window multiple and grows its context to the model's
+/// minimum window.
+fn fit_plan<M: WindowModel>(model: &M, mut plan: WindowPlan) -> Result<WindowPlan> {
+    let m = model.frame_multiple();
+    if !plan.window().is_multiple_of(m) {
+        return Err(Error::Config(format!(
+            "window of {} frames is not a multiple of the model's {m}",
+            plan.window()
+        )));
+    }
+    let min = model.min_window().div_ceil(m) * m;
+    if plan.window() < min {
+        plan.context += min - plan.window();
+    }
+    Ok(plan)
+}
+
 impl<M: WindowModel> Scheduler<M> {
+    /// `plan`'s context grows when its window is shorter than the model's minimum
+    /// ([`Scheduler::plan`] tells the plan in use).
     pub fn new(model: M, plan: WindowPlan) -> Result<Self> {
-        let m = model.frame_multiple();
-        if !plan.window().is_multiple_of(m) {
-            return Err(Error::Config(format!(
-                "window of {} frames is not a multiple of the model's {m}",
-                plan.window()
-            )));
-        }
+        let plan = fit_plan(&model, plan)?;
         let layout = model.layout();
         let channels = layout.len();
         Ok(Self {
@@ -147,14 +165,7 @@ impl<M: WindowModel> Scheduler<M> {
 
     /// Changes the geometry between windows (adaptation). The new window must fit the model.
     pub fn set_plan(&mut self, plan: WindowPlan) -> Result<()> {
-        let m = self.model.frame_multiple();
-        if !plan.window().is_multiple_of(m) {
-            return Err(Error::Config(format!(
-                "window of {} frames is not a multiple of the model's {m}",
-                plan.window()
-            )));
-        }
-        self.plan = plan;
+        self.plan = fit_plan(&self.model, plan)?;
         Ok(())
     }
 
@@ -329,6 +340,7 @@ mod tests {
         seen: Vec<(u64, usize, usize)>,
         context_ok: bool,
         last: std::collections::HashMap<u64, Vec<f32>>,
+        min_window: usize,
     }
 
     impl Probe {
@@ -340,6 +352,7 @@ mod tests {
                 seen: vec![],
                 context_ok: true,
                 last: Default::default(),
+                min_window: multiple,
             }
         }
         fn value(audio: &[f32], audio_start: u64, frame: u64, c: usize) -> f32 {
@@ -358,6 +371,9 @@ mod tests {
         }
         fn frame_multiple(&self) -> usize {
             self.multiple
+        }
+        fn min_window(&self) -> usize {
+            self.min_window
         }
         fn audio_context_samples(&self) -> u64 {
             self.audio_ctx
@@ -390,6 +406,26 @@ mod tests {
             self.seen.clear();
             self.last.clear();
         }
+    }
+
+    #[test]
+    fn short_plans_get_context_up_to_the_models_minimum_window() {
+        let mut probe = Probe::new(4);
+        probe.min_window = 16;
+        let plan = WindowPlan::new(2, 2, 0, 4).unwrap(); // window 4
+        let mut s = Scheduler::new(probe, plan).unwrap();
+        let p = s.plan();
+        assert_eq!((p.context, p.hop, p.lookahead, p.window()), (14, 2, 0, 16));
+        // Adaptation's plans are fitted too; long enough ones are left alone.
+        s.set_plan(WindowPlan::new(2, 4, 2, 4).unwrap()).unwrap();
+        assert_eq!(s.plan().window(), 16);
+        s.set_plan(WindowPlan::new(10, 8, 2, 4).unwrap()).unwrap();
+        assert_eq!(s.plan().context, 10);
+        let audio = speechish(16_000);
+        for b in audio.chunks(700) {
+            s.push_audio(b, &mut |_| {}).unwrap();
+        }
+        assert!(s.model_mut().seen.iter().all(|w| w.1 >= 16));
     }
 
     fn speechish(n: usize) -> Vec<f32> {

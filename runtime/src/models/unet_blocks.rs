@@ -321,6 +321,14 @@ pub enum PaddingMode {
 }
 
 impl PaddingMode {
+    /// Shortest time axis this padding accepts (torch's reflect pad must be shorter than it).
+    pub fn min_frames(self) -> usize {
+        match self {
+            PaddingMode::Reflect => 2,
+            _ => 1,
+        }
+    }
+
     pub fn parse(name: &str) -> Result<Self> {
         match name {
             "zeros" => Ok(Self::Zeros),

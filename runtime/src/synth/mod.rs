@@ -62,6 +62,7 @@ pub struct Holistic {
     layout: Arc<Layout>,
     opts: SynthOptions,
     multiple: usize,
+    min_window: usize,
     dev: Device,
 }
 
@@ -128,6 +129,8 @@ impl Holistic {
         let (face_diffusion, noise) = diffusion_of(&fm, "face")?;
         let sampler = Sampler::new(&face_diffusion, &opts.sampling)?;
         let mut multiple = 1usize << unet.config().levels();
+        // Every level's time axis must also be long enough for the padding.
+        let mut min_window = multiple * unet.config().padding_type.min_frames();
 
         let head = match &b.head {
             None => None,
@@ -149,6 +152,8 @@ impl Holistic {
                     )));
                 }
                 multiple = multiple.max(1 << hu.config().levels());
+                min_window = min_window
+                    .max((1 << hu.config().levels()) * hu.config().padding_type.min_frames());
                 let (diffusion, noise) = diffusion_of(&hm, "head")?;
                 Some(Head {
                     unet: hu,
@@ -203,6 +208,7 @@ impl Holistic {
             layout,
             opts,
             multiple,
+            min_window: min_window.div_ceil(multiple) * multiple,
             dev,
         })
     }
@@ -219,6 +225,11 @@ impl Holistic {
     /// Window lengths must be multiples of this (2^levels of the deeper U-Net).
     pub fn frame_multiple(&self) -> usize {
         self.multiple
+    }
+
+    /// Shortest window the models accept (a multiple of [`Self::frame_multiple`]).
+    pub fn min_window(&self) -> usize {
+        self.min_window
     }
 
     pub fn wav2vec2(&self) -> &Wav2Vec2Model {

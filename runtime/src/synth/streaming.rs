@@ -144,6 +144,10 @@ impl WindowModel for StreamingSynth {
         self.synth.frame_multiple()
     }
 
+    fn min_window(&self) -> usize {
+        self.synth.min_window()
+    }
+
     fn audio_context_samples(&self) -> u64 {
         // The stream keeps its own history; the engine need not resend old audio.
         0
