@@ -128,7 +128,7 @@ fn sink_socket() -> String {
     addr
 }
 
-fn stream(bundle: &Path, preset: Preset, profile: Profile, audio: &[f32]) -> Row {
+fn stream(bundle: &Path, preset: Preset, profile: Profile, crossfade: bool, audio: &[f32]) -> Row {
     let b = Bundle::read(bundle).unwrap();
     let steps = preset.steps();
     let opts = SynthOptions {
@@ -145,6 +145,7 @@ fn stream(bundle: &Path, preset: Preset, profile: Profile, audio: &[f32]) -> Row
     let plan = WindowPlan::from_preset(preset, model.frame_multiple()).unwrap();
     let layout = model.layout();
     let mut sched = Scheduler::new(model, plan).unwrap();
+    sched.set_crossfade(crossfade);
     let mut rec = Recorder::for_layout((*layout).clone()).unwrap();
     let source = Source::File {
         samples: audio.to_vec(),
@@ -217,12 +218,15 @@ fn main() {
         "frames",
         "cnn/enc/motion"
     );
-    for (name, bundle, profile) in [
-        ("official size (random)", &official, Profile::Flame),
-        ("embedded default", &default, Profile::Arkit),
-    ] {
+    // The last rows are the baseline of the seam figures: the same runs without the cross-fade.
+    let runs = [
+        ("official size (random)", &official, Profile::Flame, true),
+        ("embedded default", &default, Profile::Arkit, true),
+        ("default, no crossfade", &default, Profile::Arkit, false),
+    ];
+    for (name, bundle, profile, crossfade) in runs {
         for preset in Preset::ALL {
-            let r = stream(bundle, preset, profile, &audio);
+            let r = stream(bundle, preset, profile, crossfade, &audio);
             let s = &r.stats;
             let adapt: Vec<String> = s
                 .adaptations

@@ -86,6 +86,10 @@ pub struct Scheduler<M: WindowModel> {
     arrivals: VecDeque<(u64, Instant)>,
     flushed: bool,
     max_context_deviation: f32,
+    /// The previous window's lookahead frames (generated, not sent), from frame `ahead_first`.
+    ahead: Vec<f32>,
+    ahead_first: u64,
+    crossfade: bool,
 }
 
 /// Checks `plan` against the model's window multiple and grows its context to the model's
@@ -127,11 +131,23 @@ impl<M: WindowModel> Scheduler<M> {
             arrivals: VecDeque::new(),
             flushed: false,
             max_context_deviation: 0.0,
+            ahead: Vec::new(),
+            ahead_first: 0,
+            crossfade: true,
         })
     }
 
     pub fn plan(&self) -> WindowPlan {
         self.plan
+    }
+
+    /// Cross-fade (on by default): the first new frames of a window are blended from the
+    /// previous window's lookahead prediction of them (continuous with what was sent) into the
+    /// new window's, linearly over the lookahead length, so a window's change of mind is spread
+    /// over L + 1 frames instead of landing as a jump at the boundary. Context frames are never
+    /// touched.
+    pub fn set_crossfade(&mut self, on: bool) {
+        self.crossfade = on;
     }
 
     pub fn layout(&self) -> &Arc<Layout> {
@@ -217,6 +233,8 @@ impl<M: WindowModel> Scheduler<M> {
         self.arrivals.clear();
         self.flushed = false;
         self.max_context_deviation = 0.0;
+        self.ahead.clear();
+        self.ahead_first = 0;
     }
 
     /// Runs one window if its audio is available; returns whether it ran.
@@ -267,6 +285,9 @@ impl<M: WindowModel> Scheduler<M> {
             *o = *c;
         }
 
+        if self.crossfade {
+            self.blend_with_previous_lookahead(first, ctx, commit);
+        }
         for j in ctx..ctx + commit {
             let index = first + j as u64;
             let values = self.out[j * self.channels..(j + 1) * self.channels].to_vec();
@@ -293,6 +314,10 @@ impl<M: WindowModel> Scheduler<M> {
         }
         self.emitted += commit as u64;
         self.window_index += 1;
+        self.ahead.clear();
+        self.ahead
+            .extend_from_slice(&self.out[(ctx + commit) * self.channels..]);
+        self.ahead_first = self.emitted;
 
         // Keep the last C committed frames as the next window's context.
         let keep = self.plan.context.min(ctx + commit);
@@ -312,6 +337,25 @@ impl<M: WindowModel> Scheduler<M> {
             self.history_start = keep_from;
         }
         Ok(true)
+    }
+
+    /// See [`Scheduler::set_crossfade`]. Frame `ahead_first + i` of `n` predicted ones gets
+    /// weight `(i + 1) / (n + 1)` for the new window.
+    fn blend_with_previous_lookahead(&mut self, first: u64, ctx: usize, commit: usize) {
+        let ch = self.channels;
+        let n = self.ahead.len() / ch;
+        for j in ctx..ctx + commit {
+            let index = first + j as u64;
+            if index < self.ahead_first || index >= self.ahead_first + n as u64 {
+                continue;
+            }
+            let i = (index - self.ahead_first) as usize;
+            let w = (i + 1) as f32 / (n + 1) as f32;
+            let old = &self.ahead[i * ch..(i + 1) * ch];
+            for (o, &p) in self.out[j * ch..(j + 1) * ch].iter_mut().zip(old) {
+                *o = p + w * (*o - p);
+            }
+        }
     }
 
     fn arrival_of(&mut self, sample_end: u64) -> Option<Instant> {
@@ -484,6 +528,64 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Each window predicts the value of its own index for every frame: consecutive windows
+    /// disagree by 1 everywhere, the worst case for a seam.
+    struct Stepper {
+        layout: Arc<Layout>,
+    }
+
+    impl WindowModel for Stepper {
+        fn layout(&self) -> Arc<Layout> {
+            self.layout.clone()
+        }
+        fn frame_multiple(&self) -> usize {
+            1
+        }
+        fn generate(&mut self, req: &WindowRequest<'_>, out: &mut [f32]) -> Result<()> {
+            out.fill(req.window_index as f32);
+            Ok(())
+        }
+        fn reset(&mut self) {}
+    }
+
+    #[test]
+    fn crossfade_ramps_from_the_previous_lookahead() {
+        let plan = WindowPlan::new(4, 3, 2, 1).unwrap();
+        let committed = |crossfade: bool| {
+            let model = Stepper {
+                layout: Arc::new(Layout::arkit()),
+            };
+            let mut s = Scheduler::new(model, plan).unwrap();
+            s.set_crossfade(crossfade);
+            let mut got: Vec<f32> = vec![];
+            s.push_audio(&speechish(16_000), &mut |c| got.push(c.frame.values()[0]))
+                .unwrap();
+            got
+        };
+        let plain = committed(false);
+        let faded = committed(true);
+        assert_eq!(plain.len(), faded.len());
+        // The first window (no context yet) commits 7 frames, later ones 3. Without: steps of
+        // 1 at every boundary. With: window k's first frames go (k-1) + 1/3, (k-1) + 2/3, then
+        // k (lookahead 2 -> weights 1/3, 2/3).
+        let third = 1.0 / 3.0;
+        assert_eq!(
+            &plain[..13],
+            &[0., 0., 0., 0., 0., 0., 0., 1., 1., 1., 2., 2., 2.]
+        );
+        let mut want = vec![0f32; 7];
+        want.extend([third, 2. * third, 1., 1. + third, 1. + 2. * third, 2.]);
+        for (g, w) in faded[..13].iter().zip(&want) {
+            assert!((g - w).abs() < 1e-6, "{:?}", &faded[..13]);
+        }
+        let jump = |v: &[f32]| {
+            v.windows(2)
+                .map(|p| (p[1] - p[0]).abs())
+                .fold(0f32, f32::max)
+        };
+        assert!(jump(&faded) < 0.34 && jump(&plain) == 1.0);
     }
 
     #[test]
