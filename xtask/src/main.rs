@@ -46,6 +46,14 @@ enum Task {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Run a benchmark that prints its table: `stream` (RTF, latency, seams per preset, official
+    /// size and default model), `motion` (denoisers and sampling), `wav2vec2`, `wav2vec2-kernels`,
+    /// `rig`. Extra arguments go to the benchmark (e.g. `stream --quick`).
+    Bench {
+        name: String,
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
 }
 
 fn main() -> Result<()> {
@@ -59,7 +67,27 @@ fn main() -> Result<()> {
         Task::Corpus(args) => corpus::run(&args),
         Task::Eval(args) => eval::run(&args),
         Task::Bundle { args } => bundle::run(&args),
+        Task::Bench { name, args } => bench(&name, &args),
     }
+}
+
+fn bench(name: &str, args: &[String]) -> Result<()> {
+    const BENCHES: [&str; 5] = ["stream", "motion", "wav2vec2", "wav2vec2-kernels", "rig"];
+    if !BENCHES.contains(&name) {
+        bail!("no benchmark `{name}`: choose one of {}", BENCHES.join(", "));
+    }
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let status = Command::new(cargo)
+        .args(["bench", "-p", "facecast-runtime", "--bench"])
+        .arg(name.replace('-', "_"))
+        .arg("--")
+        .args(args)
+        .status()
+        .context("running cargo bench")?;
+    if !status.success() {
+        bail!("benchmark `{name}` failed ({status})");
+    }
+    Ok(())
 }
 
 fn speech(text: &str, voice: &str, rate: u32, out: &std::path::Path) -> Result<()> {
