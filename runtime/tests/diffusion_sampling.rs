@@ -296,3 +296,45 @@ fn disp_noise_reads_npy_statistics() {
     assert!(read_npy_f32(&dir.join("bad.npy")).is_err());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_fused_step_equals_face_step_for_every_method() {
+    let dev = Device::Cpu;
+    let steps = StepSubset::Spec("10".into());
+    let mut g = GaussianNoise::new(9, 1.0);
+    let x_t = g.sample(&[1, 6, 5], &dev).unwrap();
+    // Outside [-1, 1] in places, so the clamp matters.
+    let x0 = (g.sample(&[1, 6, 5], &dev).unwrap() * 1.5).unwrap();
+    let z = g.sample(&[1, 6, 5], &dev).unwrap();
+    let motion = g.sample(&[1, 6, 5], &dev).unwrap();
+    let ip = FaceInpaint::frames(&[true, true, false, false, false, true], &motion).unwrap();
+    for clip in [true, false] {
+        for sampling in [
+            Sampling::Respaced {
+                steps: steps.clone(),
+            },
+            Sampling::Ddim {
+                steps: steps.clone(),
+                eta: 0.0,
+            },
+            Sampling::Ddim {
+                steps: steps.clone(),
+                eta: 0.5,
+            },
+        ] {
+            let s = Sampler::new(&cfg(100, clip), &sampling).unwrap();
+            for i in [9, 4, 0] {
+                for inpaint in [None, Some(&ip)] {
+                    let want = s.face_step(i, &x_t, &x0, inpaint, &z).unwrap().sample;
+                    let got = s.face_next(i, &x_t, &x0, inpaint, &z).unwrap();
+                    assert_eq!(
+                        values(&got),
+                        values(&want),
+                        "{sampling:?} clip {clip} step {i} inpaint {}",
+                        inpaint.is_some()
+                    );
+                }
+            }
+        }
+    }
+}

@@ -221,6 +221,15 @@ pub struct HeadStep {
     pub x_t_next: Tensor,
 }
 
+/// DDIM's per-step coefficients (f32 as the tensor arithmetic uses them; sigma in f64).
+struct DdimCoefs {
+    sigma: f64,
+    recip: f32,
+    recipm1: f32,
+    c_x0: f32,
+    c_eps: f32,
+}
+
 /// A ready-to-run sampler over a (possibly respaced) schedule.
 pub struct Sampler {
     schedule: Schedule,
@@ -301,6 +310,19 @@ impl Sampler {
         }
     }
 
+    fn ddim_coefs(&self, i: usize, eta: f64) -> DdimCoefs {
+        let s = &self.schedule;
+        let (ac, ac_prev) = (s.alphas_cumprod[i], s.alphas_cumprod_prev[i]);
+        let sigma = eta * ((1.0 - ac_prev) / (1.0 - ac)).sqrt() * (1.0 - ac / ac_prev).sqrt();
+        DdimCoefs {
+            sigma,
+            recip: (1.0 / ac).sqrt() as f32,
+            recipm1: (1.0 / ac - 1.0).sqrt() as f32,
+            c_x0: ac_prev.sqrt() as f32,
+            c_eps: (1.0 - ac_prev - sigma * sigma).max(0.0).sqrt() as f32,
+        }
+    }
+
     /// Posterior mean and next sample from the final x0 of step `i`.
     fn posterior(
         &self,
@@ -337,17 +359,16 @@ impl Sampler {
                 ))
             }
             Method::Ddim { eta } => {
-                let s = &self.schedule;
-                let (ac, ac_prev) = (s.alphas_cumprod[i], s.alphas_cumprod_prev[i]);
-                let sigma =
-                    eta * ((1.0 - ac_prev) / (1.0 - ac)).sqrt() * (1.0 - ac / ac_prev).sqrt();
+                let DdimCoefs {
+                    sigma,
+                    recip,
+                    recipm1,
+                    c_x0,
+                    c_eps,
+                } = self.ddim_coefs(i, eta);
                 // eps implied by the x0 prediction.
-                let recip = (1.0 / ac).sqrt() as f32;
-                let recipm1 = (1.0 / ac - 1.0).sqrt() as f32;
                 let eps =
                     (x_t.affine(recip as f64, 0.0)? - x0)?.affine(1.0 / recipm1 as f64, 0.0)?;
-                let c_x0 = ac_prev.sqrt() as f32;
-                let c_eps = (1.0 - ac_prev - sigma * sigma).max(0.0).sqrt() as f32;
                 let mean = (x0.affine(c_x0 as f64, 0.0)? + eps.affine(c_eps as f64, 0.0)?)?;
                 let std = if i == 0 { 0f32 } else { sigma as f32 };
                 let sample = (&mean + noise.affine(std as f64, 0.0)?)?;
@@ -385,8 +406,8 @@ impl Sampler {
         })
     }
 
-    /// The next sample of [`face_step`](Self::face_step) alone (bit-identical to its `sample`).
-    /// For the ancestral loop, in-painting, clamp and posterior are one pass over the inputs'
+    /// The next sample of [`face_step`](Self::face_step) alone (equal to its `sample`):
+    /// in-painting, clamp and the ancestral or DDIM update are one pass over the inputs'
     /// storage, without the copies and the intermediate tensors the step's other outputs need.
     pub fn face_next(
         &self,
@@ -396,19 +417,50 @@ impl Sampler {
         inpaint: Option<&FaceInpaint>,
         noise: &Tensor,
     ) -> Result<Tensor> {
-        if self.method != Method::Ancestral {
-            return Ok(self.face_step(i, x_t, model_x0, inpaint, noise)?.sample);
-        }
         check_same("model output", model_x0, x_t)?;
         check_same("noise", noise, x_t)?;
         if let Some(ip) = inpaint {
             check_same("in-painting motion", &ip.motion, x_t)?;
         }
-        let c = self.coefs(i)?;
-        let std = if i == 0 {
-            0f32
-        } else {
-            (0.5f32 * c.log_variance).exp()
+        // Per element: next = p·x0 + q·x_t + r·z, with each method's own operation order.
+        enum Step {
+            Ancestral {
+                c1: f32,
+                c2: f32,
+                std: f32,
+            },
+            Ddim {
+                recip: f32,
+                inv_recipm1: f32,
+                c_x0: f32,
+                c_eps: f32,
+                std: f32,
+            },
+        }
+        let step = match self.method {
+            Method::Ancestral => {
+                let c = self.coefs(i)?;
+                let std = if i == 0 {
+                    0f32
+                } else {
+                    (0.5f32 * c.log_variance).exp()
+                };
+                Step::Ancestral {
+                    c1: c.coef1,
+                    c2: c.coef2,
+                    std,
+                }
+            }
+            Method::Ddim { eta } => {
+                let d = self.ddim_coefs(i, eta);
+                Step::Ddim {
+                    recip: d.recip,
+                    inv_recipm1: (1.0 / d.recipm1 as f64) as f32,
+                    c_x0: d.c_x0,
+                    c_eps: d.c_eps,
+                    std: if i == 0 { 0f32 } else { d.sigma as f32 },
+                }
+            }
         };
         let clip = self.clip_denoised;
         let (x0, xt, z) = (
@@ -432,7 +484,19 @@ impl Sampler {
                 _ => a,
             };
             let a = if clip { a.clamp(-1.0, 1.0) } else { a };
-            out.push(c.coef1 * a + c.coef2 * b + std * z);
+            out.push(match step {
+                Step::Ancestral { c1, c2, std } => c1 * a + c2 * b + std * z,
+                Step::Ddim {
+                    recip,
+                    inv_recipm1,
+                    c_x0,
+                    c_eps,
+                    std,
+                } => {
+                    let eps = (b * recip - a) * inv_recipm1;
+                    (a * c_x0 + eps * c_eps) + z * std
+                }
+            });
         }
         Ok(Tensor::from_vec(out, x_t.dims(), x_t.device())?)
     }
