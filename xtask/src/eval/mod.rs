@@ -1,5 +1,5 @@
 //! `cargo xtask eval`: quality of a trained model on a dataset split, from animations rendered by
-//! the `facecast` binary (`facecast render`, i.e. `Holistic` + `render`).
+//! the `facecast` binary (`facecast render`, i.e. `Holistic` + `render`, and `facecast stream`).
 //!
 //! - jawOpen: Pearson correlation of the rendered jawOpen with the target over all frames of the
 //!   split, next to an energy baseline (per-frame speech RMS → jawOpen, least-squares line fitted
@@ -9,6 +9,11 @@
 //!   `max(0, jawOpen − mouthClose) + ½·mean(mouthLowerDown) + ½·mean(mouthUpperUp)`.
 //!   Reported for the rendered animation and for the targets themselves (a sanity check), plus
 //!   the share of other frames the animation closes (a model that always closes would score 1).
+//! - Diversity Div^L (ARKit mouth*/jaw*) and Div^H (FLAME neck) over K seeds per clip, at each
+//!   guidance scale (`diversity`).
+//! - Head beat alignment against the targets' head beats, with the target against itself and
+//!   against another clip's target as references (`beats`).
+//! - The jawOpen and closure figures again on what the streaming engine sends (`streaming`).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -16,7 +21,11 @@ use std::process::Command;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use facecast_protocol::{GroupKind, Layout, Recording, ARKIT_NAMES};
-use serde_json::Value;
+use serde_json::{json, Value};
+
+mod beats;
+mod diversity;
+mod streaming;
 
 #[derive(Args, Debug)]
 pub struct EvalArgs {
@@ -38,9 +47,40 @@ pub struct EvalArgs {
     /// Evaluate at most N clips (0 = all).
     #[arg(long, default_value_t = 0)]
     pub max_clips: usize,
+    /// Seed of the evaluated animation (`--seed`; diversity samples use seed, seed+1, ...).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
     /// Lip-gap threshold for "closed".
     #[arg(long, default_value_t = 0.05)]
     pub closed_below: f32,
+    /// Samples per clip for Div^L / Div^H (seeds seed .. seed+K−1).
+    #[arg(long, default_value_t = 3)]
+    pub diversity_samples: usize,
+    /// Clips (the split's first N) for the diversity figures (0 = all evaluated clips).
+    #[arg(long, default_value_t = 10)]
+    pub diversity_clips: usize,
+    /// Guidance scales to measure diversity at.
+    #[arg(long, value_delimiter = ',', default_values_t = [0.5, 1.0])]
+    pub diversity_guidance: Vec<f64>,
+    /// σ (frames) of the Gaussian smoothing of the head's angular speed before beat detection.
+    #[arg(long, default_value_t = 5.0)]
+    pub beat_smooth: f64,
+    /// σ (frames) of the beat-alignment score.
+    #[arg(long, default_value_t = 3.0)]
+    pub beat_sigma: f64,
+    /// Streaming-engine preset for the streaming-vs-offline figures.
+    #[arg(long, default_value = "balanced")]
+    pub stream_preset: String,
+    /// `facecast stream --steps` (default: the preset's).
+    #[arg(long)]
+    pub stream_steps: Option<String>,
+    /// Also render offline at these steps (e.g. the preset's: 10 for balanced) so the report
+    /// separates the streaming windows from the lower step count.
+    #[arg(long)]
+    pub stream_reference_steps: Option<String>,
+    /// Skip the streaming-vs-offline figures.
+    #[arg(long)]
+    pub no_stream: bool,
     /// The facecast binary.
     #[arg(long, default_value = "target/release/facecast")]
     pub facecast: PathBuf,
@@ -160,6 +200,104 @@ fn load(rec: &Path) -> Result<(Layout, Vec<Vec<f32>>)> {
     Ok((r.layout().as_ref().clone(), rows))
 }
 
+/// Runs `facecast render` on one clip: `samples` animations with seeds seed, seed+1, ... written
+/// to `out`, `out-1`, `out-2`, ...
+fn render(
+    a: &EvalArgs,
+    wav: &Path,
+    steps: &str,
+    out: &Path,
+    samples: usize,
+    guidance: Option<f64>,
+    id: &str,
+) -> Result<()> {
+    let mut cmd = Command::new(&a.facecast);
+    cmd.arg("render")
+        .arg(wav)
+        .arg("--out")
+        .arg(out)
+        .arg("--model")
+        .arg(&a.model)
+        .arg("--steps")
+        .arg(steps)
+        .arg("--seed")
+        .arg(a.seed.to_string())
+        .arg("--samples")
+        .arg(samples.to_string());
+    if let Some(g) = guidance {
+        cmd.arg("--guidance").arg(g.to_string());
+    }
+    let o = cmd
+        .output()
+        .with_context(|| format!("running {}", a.facecast.display()))?;
+    if !o.status.success() {
+        bail!(
+            "facecast render failed on {id}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    Ok(())
+}
+
+/// `render`'s name for sample `i` of `out` (`x.json`, `x-1.json`, ...).
+fn sample_path(out: &Path, i: usize) -> PathBuf {
+    if i == 0 {
+        return out.to_path_buf();
+    }
+    let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("sample");
+    let ext = out.extension().and_then(|s| s.to_str()).unwrap_or("json");
+    out.with_file_name(format!("{stem}-{i}.{ext}"))
+}
+
+/// One clip's ground truth, loaded once and scored against every animation made from it.
+struct Target {
+    id: String,
+    wav: PathBuf,
+    rows: Vec<Vec<f32>>,
+    ch: Channels,
+    neck: Vec<[f64; 3]>,
+    /// P/B/M intervals in seconds.
+    bilabials: Vec<(f64, f64)>,
+}
+
+fn load_target(c: &Clip) -> Result<Target> {
+    let (tl, rows) = load(&c.motion)?;
+    let ch = arkit_channels(&tl)?;
+    let neck = neck_track(&tl, &rows).with_context(|| format!("target of {}", c.id))?;
+    let mut bilabials = Vec::new();
+    if let Some(pp) = &c.phonemes {
+        let v: Value = serde_json::from_str(
+            &std::fs::read_to_string(pp).with_context(|| format!("reading {}", pp.display()))?,
+        )
+        .with_context(|| format!("parsing {}", pp.display()))?;
+        for ph in v["phonemes"].as_array().into_iter().flatten() {
+            let name = ph["phoneme"].as_str().unwrap_or("");
+            if !matches!(name, "P" | "B" | "M") {
+                continue;
+            }
+            let s = ph["start"].as_f64().unwrap_or(0.0);
+            let e = ph["end"].as_f64().unwrap_or(0.0);
+            bilabials.push((s, e));
+        }
+    }
+    Ok(Target {
+        id: c.id.clone(),
+        wav: c.wav.clone(),
+        rows,
+        ch,
+        neck,
+        bilabials,
+    })
+}
+
+fn neck_track(layout: &Layout, rows: &[Vec<f32>]) -> Result<Vec<[f64; 3]>> {
+    let n = diversity::neck_channels(layout)?;
+    Ok(rows
+        .iter()
+        .map(|r| [r[n[0]] as f64, r[n[1]] as f64, r[n[2]] as f64])
+        .collect())
+}
+
 #[derive(Default)]
 struct Closure {
     events: usize,
@@ -169,10 +307,157 @@ struct Closure {
     other_closed_model: usize,
 }
 
-pub fn run(a: &EvalArgs) -> Result<()> {
-    std::fs::create_dir_all(&a.out)?;
-    // Energy baseline: least squares jawOpen ≈ α·rms + β on the clean train clips.
-    let train = clips(&a.data, "train")?;
+/// jawOpen and lip-closure sums over a split, for one way of making the animation.
+#[derive(Default)]
+struct LipScores {
+    pred: Vec<f32>,
+    target: Vec<f32>,
+    base: Vec<f32>,
+    se_model: f64,
+    se_base: f64,
+    closure: Closure,
+}
+
+/// The energy baseline's line, jawOpen ≈ alpha·rms + beta.
+struct EnergyFit {
+    alpha: f64,
+    beta: f64,
+}
+
+impl LipScores {
+    fn add(
+        &mut self,
+        t: &Target,
+        pl: &Layout,
+        prow: &[Vec<f32>],
+        fit: &EnergyFit,
+        closed_below: f32,
+    ) -> Result<usize> {
+        let pc = arkit_channels(pl)?;
+        let frames = prow.len().min(t.rows.len());
+        let rms = frame_rms(&t.wav, frames)?;
+        for k in 0..frames {
+            let p = prow[k][pc.jaw_open];
+            let y = t.rows[k][t.ch.jaw_open];
+            let b = (fit.alpha * rms[k] as f64 + fit.beta) as f32;
+            self.pred.push(p);
+            self.target.push(y);
+            self.base.push(b);
+            self.se_model += ((p - y) as f64).powi(2);
+            self.se_base += ((b - y) as f64).powi(2);
+        }
+        if frames == 0 {
+            return Ok(0);
+        }
+        let cl = &mut self.closure;
+        let mut bilabial = vec![false; frames];
+        for &(s, e) in &t.bilabials {
+            // Frames inside the interval, widened by one frame each side.
+            let k0 = ((s * 30.0).floor() as isize - 1).max(0) as usize;
+            let k1 = (((e * 30.0).ceil() as isize) + 1).min(frames as isize - 1);
+            if k1 < 0 || k0 >= frames {
+                continue;
+            }
+            let k1 = k1 as usize;
+            cl.events += 1;
+            let closed = |rows: &[Vec<f32>], ch: &Channels| {
+                (k0..=k1).any(|k| lip_gap(&rows[k], ch) < closed_below)
+            };
+            cl.closed_model += closed(prow, &pc) as usize;
+            cl.closed_target += closed(&t.rows, &t.ch) as usize;
+            for b in bilabial.iter_mut().take(k1 + 1).skip(k0) {
+                *b = true;
+            }
+        }
+        for k in (0..frames).filter(|&k| !bilabial[k]) {
+            cl.other_frames += 1;
+            cl.other_closed_model += (lip_gap(&prow[k], &pc) < closed_below) as usize;
+        }
+        Ok(frames)
+    }
+
+    fn jaw_pearson(&self) -> f64 {
+        pearson(&self.pred, &self.target)
+    }
+
+    fn recall(&self) -> f64 {
+        self.closure.closed_model as f64 / self.closure.events.max(1) as f64
+    }
+}
+
+/// Head beat alignment over a split: per-clip BA, averaged over the clips whose target has beats.
+#[derive(Default)]
+struct BeatScores {
+    model: Vec<f64>,
+    target_self: Vec<f64>,
+    other_target: Vec<f64>,
+    target_beats: usize,
+    model_beats: usize,
+    frames: usize,
+}
+
+impl BeatScores {
+    /// Scores the animation of clip `i` (neck track `pred`) against `targets[i]`; the baseline
+    /// is the next clip's target head (different audio, same kind of motion).
+    fn add(&mut self, targets: &[Target], i: usize, pred: &[[f64; 3]], a: &EvalArgs) {
+        let t = &targets[i];
+        let frames = pred.len().min(t.neck.len());
+        let tb = beats::motion_beats(&t.neck[..frames], a.beat_smooth);
+        let pb = beats::motion_beats(&pred[..frames], a.beat_smooth);
+        self.target_beats += tb.len();
+        self.model_beats += pb.len();
+        self.frames += frames;
+        let Some(m) = beats::beat_alignment(&tb, &pb, a.beat_sigma) else {
+            return;
+        };
+        self.model.push(m);
+        if let Some(s) = beats::beat_alignment(&tb, &tb, a.beat_sigma) {
+            self.target_self.push(s);
+        }
+        if targets.len() > 1 {
+            let o = &targets[(i + 1) % targets.len()].neck;
+            let ob = beats::motion_beats(&o[..frames.min(o.len())], a.beat_smooth);
+            if let Some(s) = beats::beat_alignment(&tb, &ob, a.beat_sigma) {
+                self.other_target.push(s);
+            }
+        }
+    }
+
+    fn model_ba(&self) -> f64 {
+        mean(&self.model)
+    }
+
+    fn report(&self, a: &EvalArgs) -> Value {
+        let secs = self.frames as f64 / 30.0;
+        json!({
+            "definition": format!("motion beats = strict local minima of the neck's angular speed (geodesic angle between consecutive frames) after Gaussian smoothing σ = {} frames; BA = mean over target beats of exp(−d²/(2σ²)), d = frames to the nearest predicted beat, σ = {} frames; averaged over clips whose target has beats", a.beat_smooth, a.beat_sigma),
+            "clips_scored": self.model.len(),
+            "model_ba": self.model_ba(),
+            "target_vs_itself_ba": mean(&self.target_self),
+            "other_clip_target_ba": mean(&self.other_target),
+            "target_beats_per_s": self.target_beats as f64 / secs.max(1e-9),
+            "model_beats_per_s": self.model_beats as f64 / secs.max(1e-9),
+        })
+    }
+}
+
+fn mean(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+/// Pooled standard deviation of the neck angles over all frames and axes (rad).
+fn neck_std(tracks: &[Vec<[f64; 3]>]) -> f64 {
+    let all: Vec<f64> = tracks.iter().flatten().flatten().copied().collect();
+    let m = mean(&all);
+    (all.iter().map(|v| (v - m).powi(2)).sum::<f64>() / all.len().max(1) as f64).sqrt()
+}
+
+fn energy_fit(data: &Path) -> Result<EnergyFit> {
+    // Least squares jawOpen ≈ α·rms + β on the clean train clips.
+    let train = clips(data, "train")?;
     let (mut sx, mut sy, mut sxx, mut sxy, mut n) = (0f64, 0f64, 0f64, 0f64, 0f64);
     for c in train.iter().take(200) {
         let (lay, rows) = load(&c.motion)?;
@@ -189,6 +474,78 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     }
     let alpha = (n * sxy - sx * sy) / (n * sxx - sx * sx).max(1e-12);
     let beta = (sy - alpha * sx) / n.max(1.0);
+    Ok(EnergyFit { alpha, beta })
+}
+
+/// Div^L and Div^H at one guidance scale over the first clips.
+fn diversity_at(a: &EvalArgs, targets: &[Target], g: f64) -> Result<Value> {
+    let dir = a.out.join(format!("diversity-g{g}"));
+    std::fs::create_dir_all(&dir)?;
+    let n = if a.diversity_clips == 0 {
+        targets.len()
+    } else {
+        a.diversity_clips.min(targets.len())
+    };
+    let (mut lips, mut head) = (Vec::new(), Vec::new());
+    let mut tracks = Vec::new();
+    for t in &targets[..n] {
+        let out = dir.join(format!("{}.json", t.id));
+        render(
+            a,
+            &t.wav,
+            &a.steps,
+            &out,
+            a.diversity_samples,
+            Some(g),
+            &t.id,
+        )?;
+        let mut samples = Vec::new();
+        let mut layout = None;
+        for i in 0..a.diversity_samples {
+            let (l, rows) = load(&sample_path(&out, i))?;
+            if let Some(prev) = &layout {
+                if *prev != l {
+                    bail!("the diversity samples of {} have different layouts", t.id);
+                }
+            }
+            tracks.push(neck_track(&l, &rows)?);
+            layout = Some(l);
+            samples.push(rows);
+        }
+        let l = layout.context("no diversity samples")?;
+        lips.push(diversity::mean_pairwise_distance(
+            &samples,
+            &diversity::lip_channels(&l)?,
+        )?);
+        head.push(diversity::mean_pairwise_distance(
+            &samples,
+            &diversity::neck_channels(&l)?,
+        )?);
+        eprintln!("eval: diversity g={g} {}", t.id);
+    }
+    Ok(json!({
+        "guidance": g, "clips": n, "samples": a.diversity_samples,
+        "div_l": mean(&lips), "div_h": mean(&head),
+        "neck_std_rad": neck_std(&tracks),
+    }))
+}
+
+pub fn run(a: &EvalArgs) -> Result<()> {
+    if a.diversity_samples < 2 {
+        bail!(
+            "--diversity-samples must be at least 2 (got {})",
+            a.diversity_samples
+        );
+    }
+    if a.diversity_guidance.is_empty() || a.diversity_guidance.iter().any(|g| !g.is_finite()) {
+        bail!("--diversity-guidance needs finite guidance scales");
+    }
+    if !(a.beat_smooth >= 0.0 && a.beat_sigma > 0.0) {
+        bail!("--beat-smooth must be ≥ 0 and --beat-sigma > 0");
+    }
+    std::fs::create_dir_all(&a.out)?;
+    let started = std::time::Instant::now();
+    let fit = energy_fit(&a.data)?;
 
     let mut list = clips(&a.data, &a.split)?;
     if list.is_empty() {
@@ -197,103 +554,137 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     if a.max_clips > 0 {
         list.truncate(a.max_clips);
     }
-    let (mut pred, mut target, mut base) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut se_model, mut se_base) = (0f64, 0f64);
-    let mut cl = Closure::default();
-    for c in &list {
-        let out = a.out.join(format!("{}.json", c.id));
-        let mut cmd = Command::new(&a.facecast);
-        cmd.arg("render")
-            .arg(&c.wav)
-            .arg("--out")
-            .arg(&out)
-            .arg("--model")
-            .arg(&a.model)
-            .arg("--steps")
-            .arg(&a.steps)
-            .arg("--seed")
-            .arg("1");
-        if let Some(g) = a.guidance {
-            cmd.arg("--guidance").arg(g.to_string());
-        }
-        let o = cmd
-            .output()
-            .with_context(|| format!("running {}", a.facecast.display()))?;
-        if !o.status.success() {
-            bail!(
-                "facecast render failed on {}: {}",
-                c.id,
-                String::from_utf8_lossy(&o.stderr)
-            );
-        }
+    let targets = list.iter().map(load_target).collect::<Result<Vec<_>>>()?;
+
+    // Offline render: the reference figures.
+    let mut off = LipScores::default();
+    let mut off_beats = BeatScores::default();
+    let (mut pred_necks, mut target_necks) = (Vec::new(), Vec::new());
+    for (i, t) in targets.iter().enumerate() {
+        let out = a.out.join(format!("{}.json", t.id));
+        render(a, &t.wav, &a.steps, &out, 1, a.guidance, &t.id)?;
         let (pl, prow) = load(&out)?;
-        let (tl, trow) = load(&c.motion)?;
-        let pc = arkit_channels(&pl)?;
-        let tc = arkit_channels(&tl)?;
-        let frames = prow.len().min(trow.len());
-        let rms = frame_rms(&c.wav, frames)?;
-        for k in 0..frames {
-            let p = prow[k][pc.jaw_open];
-            let t = trow[k][tc.jaw_open];
-            let b = (alpha * rms[k] as f64 + beta) as f32;
-            pred.push(p);
-            target.push(t);
-            base.push(b);
-            se_model += ((p - t) as f64).powi(2);
-            se_base += ((b - t) as f64).powi(2);
-        }
-        if let Some(pp) = &c.phonemes {
-            let v: Value = serde_json::from_str(&std::fs::read_to_string(pp)?)?;
-            let mut bilabial = vec![false; frames];
-            for ph in v["phonemes"].as_array().into_iter().flatten() {
-                let name = ph["phoneme"].as_str().unwrap_or("");
-                if !matches!(name, "P" | "B" | "M") {
-                    continue;
-                }
-                let s = ph["start"].as_f64().unwrap_or(0.0);
-                let e = ph["end"].as_f64().unwrap_or(0.0);
-                // Frames inside the interval, widened by one frame each side.
-                let k0 = ((s * 30.0).floor() as isize - 1).max(0) as usize;
-                let k1 = (((e * 30.0).ceil() as isize) + 1).min(frames as isize - 1);
-                if k1 < 0 || k0 >= frames {
-                    continue;
-                }
-                let k1 = k1 as usize;
-                cl.events += 1;
-                let closed = |rows: &Vec<Vec<f32>>, ch: &Channels| {
-                    (k0..=k1).any(|k| lip_gap(&rows[k], ch) < a.closed_below)
-                };
-                cl.closed_model += closed(&prow, &pc) as usize;
-                cl.closed_target += closed(&trow, &tc) as usize;
-                for b in bilabial.iter_mut().take(k1 + 1).skip(k0) {
-                    *b = true;
-                }
-            }
-            for k in (0..frames).filter(|&k| !bilabial[k]) {
-                cl.other_frames += 1;
-                cl.other_closed_model += (lip_gap(&prow[k], &pc) < a.closed_below) as usize;
-            }
-        }
-        eprintln!("eval: {} ({frames} frames)", c.id);
+        let frames = off.add(t, &pl, &prow, &fit, a.closed_below)?;
+        let neck = neck_track(&pl, &prow).with_context(|| format!("animation of {}", t.id))?;
+        off_beats.add(&targets, i, &neck, a);
+        pred_necks.push(neck);
+        target_necks.push(t.neck.clone());
+        eprintln!("eval: {} ({frames} frames)", t.id);
     }
-    let nf = pred.len().max(1) as f64;
-    let report = serde_json::json!({
-        "model": a.model, "data": a.data, "split": a.split, "clips": list.len(), "frames": pred.len(),
-        "steps": a.steps, "guidance": a.guidance,
+    let offline_s = started.elapsed().as_secs_f64();
+
+    // Streaming engine on the same clips.
+    let streaming = if a.no_stream {
+        Value::Null
+    } else {
+        let dir = a.out.join(format!("stream-{}", a.stream_preset));
+        std::fs::create_dir_all(&dir)?;
+        let mut st = LipScores::default();
+        let mut st_beats = BeatScores::default();
+        for (i, t) in targets.iter().enumerate() {
+            let out = dir.join(format!("{}.json", t.id));
+            streaming::record(a, &t.wav, &out, &t.id)?;
+            let (pl, prow) = load(&out)?;
+            st.add(t, &pl, &prow, &fit, a.closed_below)?;
+            let neck = neck_track(&pl, &prow).with_context(|| format!("stream of {}", t.id))?;
+            st_beats.add(&targets, i, &neck, a);
+            eprintln!("eval: streamed {}", t.id);
+        }
+        let rel = |s: f64, o: f64| streaming::relative_difference(s, o);
+        let within = |r: Option<f64>| r.map(|r| r.abs() <= 0.10);
+        let jaw = rel(st.jaw_pearson(), off.jaw_pearson());
+        let rec = rel(st.recall(), off.recall());
+        let ba = rel(st_beats.model_ba(), off_beats.model_ba());
+        // Offline at the stream's step count: what is left is the windowing's own cost.
+        let reference = match &a.stream_reference_steps {
+            None => Value::Null,
+            Some(steps) => {
+                let dir = a.out.join(format!("offline-steps{steps}"));
+                std::fs::create_dir_all(&dir)?;
+                let mut r = LipScores::default();
+                let mut r_beats = BeatScores::default();
+                for (i, t) in targets.iter().enumerate() {
+                    let out = dir.join(format!("{}.json", t.id));
+                    render(a, &t.wav, steps, &out, 1, a.guidance, &t.id)?;
+                    let (pl, prow) = load(&out)?;
+                    r.add(t, &pl, &prow, &fit, a.closed_below)?;
+                    let neck =
+                        neck_track(&pl, &prow).with_context(|| format!("animation of {}", t.id))?;
+                    r_beats.add(&targets, i, &neck, a);
+                }
+                let jaw = rel(st.jaw_pearson(), r.jaw_pearson());
+                let rec = rel(st.recall(), r.recall());
+                let ba = rel(st_beats.model_ba(), r_beats.model_ba());
+                json!({
+                    "steps": steps,
+                    "jaw_open_pearson": {"offline": r.jaw_pearson(), "streaming_relative_difference": jaw, "within_10_percent": within(jaw)},
+                    "closure_recall": {"offline": r.recall(), "streaming_relative_difference": rec, "within_10_percent": within(rec)},
+                    "head_ba": {"offline": r_beats.model_ba(), "streaming_relative_difference": ba},
+                })
+            }
+        };
+        json!({
+            "preset": a.stream_preset,
+            "steps": a.stream_steps.clone().unwrap_or_else(|| "the preset's".into()),
+            "frames": st.pred.len(),
+            "jaw_open_pearson": {"streaming": st.jaw_pearson(), "offline": off.jaw_pearson(), "relative_difference": jaw, "within_10_percent": within(jaw)},
+            "closure_recall": {"streaming": st.recall(), "offline": off.recall(), "relative_difference": rec, "within_10_percent": within(rec)},
+            "closed_share_elsewhere": {"streaming": st.closure.other_closed_model as f64 / st.closure.other_frames.max(1) as f64},
+            "head_ba": {"streaming": st_beats.model_ba(), "offline": off_beats.model_ba(), "relative_difference": ba, "within_10_percent": within(ba)},
+            "offline_at_stream_steps": reference,
+        })
+    };
+
+    let mut div = Vec::new();
+    for &g in &a.diversity_guidance {
+        div.push(diversity_at(a, &targets, g)?);
+    }
+    // Lower guidance should spread the samples more: check the order the scales give.
+    let mut by_g: Vec<(f64, f64, f64)> = div
+        .iter()
+        .map(|d| {
+            (
+                d["guidance"].as_f64().unwrap_or(f64::NAN),
+                d["div_l"].as_f64().unwrap_or(f64::NAN),
+                d["div_h"].as_f64().unwrap_or(f64::NAN),
+            )
+        })
+        .collect();
+    by_g.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let decreasing = |f: fn(&(f64, f64, f64)) -> f64| by_g.windows(2).all(|w| f(&w[0]) > f(&w[1]));
+
+    let nf = off.pred.len().max(1) as f64;
+    let cl = &off.closure;
+    let report = json!({
+        "model": a.model, "data": a.data, "split": a.split, "clips": list.len(), "frames": off.pred.len(),
+        "steps": a.steps, "guidance": a.guidance, "seed": a.seed,
         "jaw_open": {
-            "model_pearson": pearson(&pred, &target),
-            "energy_baseline_pearson": pearson(&base, &target),
-            "model_rmse": (se_model / nf).sqrt(),
-            "energy_baseline_rmse": (se_base / nf).sqrt(),
-            "energy_fit_on_train": {"alpha": alpha, "beta": beta},
+            "model_pearson": off.jaw_pearson(),
+            "energy_baseline_pearson": pearson(&off.base, &off.target),
+            "model_rmse": (off.se_model / nf).sqrt(),
+            "energy_baseline_rmse": (off.se_base / nf).sqrt(),
+            "energy_fit_on_train": {"alpha": fit.alpha, "beta": fit.beta},
         },
         "lip_closure": {
             "definition": format!("a P/B/M counts as closed when a frame within ±1 frame of it has lip gap < {} (gap = max(0, jawOpen − mouthClose) + ½·mean(mouthLowerDown) + ½·mean(mouthUpperUp))", a.closed_below),
             "bilabials": cl.events,
-            "model_recall": cl.closed_model as f64 / cl.events.max(1) as f64,
+            "model_recall": off.recall(),
             "target_recall": cl.closed_target as f64 / cl.events.max(1) as f64,
             "model_closed_share_elsewhere": cl.other_closed_model as f64 / cl.other_frames.max(1) as f64,
         },
+        "head": {
+            "model_neck_std_rad": neck_std(&pred_necks),
+            "target_neck_std_rad": neck_std(&target_necks),
+            "beat_alignment": off_beats.report(a),
+        },
+        "diversity": {
+            "definition": "per clip: K samples (seeds seed..seed+K−1, same steps), mean over frames of the mean pairwise L2 distance between samples; Div^L on the 27 ARKit mouth*/jaw* channels, Div^H on the FLAME neck axis-angle (rad); averaged over clips",
+            "by_guidance": div,
+            "lower_guidance_more_diverse_lips": decreasing(|x| x.1),
+            "lower_guidance_more_diverse_head": decreasing(|x| x.2),
+        },
+        "streaming_vs_offline": streaming,
+        "seconds": {"offline": offline_s, "total": started.elapsed().as_secs_f64()},
     });
     let text = serde_json::to_string_pretty(&report)?;
     std::fs::write(a.out.join("report.json"), &text)?;

@@ -1,0 +1,64 @@
+//! Streaming vs offline: the same clips through `facecast stream --fast --record`, which records
+//! exactly the frames the real-time engine sends (windows with in-painted context, lookahead
+//! thrown away, the preset's step count), scored with the offline metrics.
+
+use std::path::Path;
+use std::process::Command;
+
+use anyhow::{bail, Context, Result};
+
+use super::EvalArgs;
+
+/// Streams `wav` through the engine and records what it sends to `out` (a `.json` recording).
+pub fn record(a: &EvalArgs, wav: &Path, out: &Path, id: &str) -> Result<()> {
+    let mut cmd = Command::new(&a.facecast);
+    cmd.arg("stream")
+        .arg(wav)
+        .arg("--fast")
+        .arg("--quiet")
+        .arg("--preset")
+        .arg(&a.stream_preset)
+        .arg("--record")
+        .arg(out)
+        .arg("--model")
+        .arg(&a.model)
+        .arg("--seed")
+        .arg(a.seed.to_string());
+    if let Some(s) = &a.stream_steps {
+        cmd.arg("--steps").arg(s);
+    }
+    if let Some(g) = a.guidance {
+        cmd.arg("--guidance").arg(g.to_string());
+    }
+    let o = cmd
+        .output()
+        .with_context(|| format!("running {}", a.facecast.display()))?;
+    if !o.status.success() {
+        bail!(
+            "facecast stream failed on {id}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    Ok(())
+}
+
+/// `(streaming − offline) / |offline|`; `None` when either is not finite or offline is 0.
+pub fn relative_difference(streaming: f64, offline: f64) -> Option<f64> {
+    if !streaming.is_finite() || !offline.is_finite() || offline == 0.0 {
+        return None;
+    }
+    Some((streaming - offline) / offline.abs())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn relative_difference_is_signed_and_guards_zero() {
+        assert!((relative_difference(0.45, 0.5).unwrap() + 0.1).abs() < 1e-12);
+        assert!((relative_difference(0.55, 0.5).unwrap() - 0.1).abs() < 1e-12);
+        assert_eq!(relative_difference(0.3, 0.0), None);
+        assert_eq!(relative_difference(f64::NAN, 0.5), None);
+    }
+}
