@@ -12,10 +12,13 @@ use facecast_runtime::diffusion::noise::UniformNoise;
 use facecast_runtime::diffusion::{
     DiffusionConfig, NoiseSchedule, NoiseSource, Sampler, Sampling, StepSubset, VarianceType,
 };
-use facecast_runtime::models::face_unet::{FaceUnet, FaceUnetConfig};
-use facecast_runtime::models::head_unet::{HeadUnet, HeadUnetConfig};
-use facecast_runtime::models::random_unet::{random_face_checkpoint, random_head_checkpoint};
-use facecast_runtime::models::unet_blocks::{Activation, PaddingMode, WeightMap};
+use facecast_runtime::models::face_unet::FaceUnet;
+use facecast_runtime::models::head_unet::HeadUnet;
+use facecast_runtime::models::random_unet::{
+    official_size_face_config, official_size_head_config, random_face_checkpoint,
+    random_head_checkpoint,
+};
+use facecast_runtime::models::unet_blocks::WeightMap;
 
 const V: usize = 15069;
 const CH: usize = 64;
@@ -45,34 +48,13 @@ fn rand(shape: &[usize], scale: f64) -> Tensor {
 }
 
 pub fn face(ch_multi: &[usize]) -> FaceUnet {
-    let cfg = FaceUnetConfig {
-        in_channel: V,
-        out_channel: V,
-        ch: CH,
-        ch_multi: ch_multi.to_vec(),
-        activation: Some(Activation::Swish),
-        norm: None,
-        padding_type: PaddingMode::Reflect,
-        num_identity_classes: 8,
-        audio_dim: 768,
-    };
+    let cfg = official_size_face_config(ch_multi);
     let w = WeightMap::new(random_face_checkpoint(&cfg, 1).unwrap());
     FaceUnet::load(&cfg, &w, &Device::Cpu).unwrap()
 }
 
 pub fn head(ch_multi: &[usize]) -> HeadUnet {
-    let cfg = HeadUnetConfig {
-        in_channel: 4,
-        out_channel: 3,
-        ch: CH,
-        ch_multi: ch_multi.to_vec(),
-        activation: Some(Activation::Swish),
-        norm: None,
-        padding_type: PaddingMode::Reflect,
-        use_identity: false,
-        num_identity_classes: 8,
-        final_activation: None,
-    };
+    let cfg = official_size_head_config(ch_multi);
     let w = WeightMap::new(random_head_checkpoint(&cfg, 2).unwrap());
     HeadUnet::load(&cfg, &w, &Device::Cpu).unwrap()
 }

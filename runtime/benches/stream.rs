@@ -23,11 +23,11 @@ use facecast_runtime::engine::stream::{
     add_send_report, run, Pacing, Source, StreamOptions, StreamStats,
 };
 use facecast_runtime::engine::{Preset, Scheduler, WindowModel, WindowPlan};
-use facecast_runtime::models::face_unet::FaceUnetConfig;
-use facecast_runtime::models::head_unet::HeadUnetConfig;
 use facecast_runtime::models::manifest::convert_checkpoint;
-use facecast_runtime::models::random_unet::{random_face_checkpoint, random_head_checkpoint};
-use facecast_runtime::models::unet_blocks::{Activation, PaddingMode};
+use facecast_runtime::models::random_unet::{
+    official_size_face_config, official_size_head_config, random_face_checkpoint,
+    random_head_checkpoint,
+};
 use facecast_runtime::models::wav2vec2::{random_checkpoint, Wav2Vec2Config};
 use facecast_runtime::sink::osc::{OscDestination, OscSender};
 use facecast_runtime::sink::recorder::Recorder;
@@ -47,17 +47,7 @@ fn root() -> PathBuf {
 /// and bundled in `dir`.
 fn official_bundle(dir: &Path) -> PathBuf {
     std::fs::create_dir_all(dir).unwrap();
-    let face = FaceUnetConfig {
-        in_channel: 15069,
-        out_channel: 15069,
-        ch: 64,
-        ch_multi: vec![1, 2],
-        activation: Some(Activation::Swish),
-        norm: None,
-        padding_type: PaddingMode::Reflect,
-        num_identity_classes: 8,
-        audio_dim: 768,
-    };
+    let face = official_size_face_config(&[1, 2]);
     let mut w: HashMap<String, Tensor> = random_face_checkpoint(&face, 11).unwrap();
     for (k, v) in random_checkpoint(&Wav2Vec2Config::base(), 12).unwrap() {
         w.insert(format!("audio_encoder.{k}"), v);
@@ -68,18 +58,7 @@ fn official_bundle(dir: &Path) -> PathBuf {
     std::fs::write(&face_args, format!("motion_model:\n  target: model.cond_model_for_win30.diffnoise_2_motion_concat_w_audio_cond.unet_w_cond_mask\n  params:\n    in_channel: 15069\n    out_channel: 15069\n    ch: 64\n    ch_multi: [1, 2]\n    activation: swish\n    norm: None\n    padding_type: reflect\n    num_identity_classes: 8\n{DIFFUSION}")).unwrap();
     convert_checkpoint(&face_ckpt, Some(&face_args), &dir.join("face")).unwrap();
 
-    let head = HeadUnetConfig {
-        in_channel: 4,
-        out_channel: 3,
-        ch: 64,
-        ch_multi: vec![1, 1, 1, 1],
-        activation: Some(Activation::Swish),
-        norm: None,
-        padding_type: PaddingMode::Reflect,
-        use_identity: false,
-        num_identity_classes: 8,
-        final_activation: None,
-    };
+    let head = official_size_head_config(&[1, 1, 1, 1]);
     let head_ckpt = dir.join("head_random.safetensors");
     candle_core::safetensors::save(&random_head_checkpoint(&head, 13).unwrap(), &head_ckpt)
         .unwrap();

@@ -405,21 +405,9 @@ impl FaceUnet {
         one_hot: &Tensor,
         scale: f64,
     ) -> Result<(Tensor, Tensor, Tensor)> {
-        let (b, frames) = check_btc("x_t", x_t, Some(1), None, self.cfg.in_channel)?;
-        check_btc(
-            "audio features",
-            audio_feat,
-            Some(b),
-            Some(frames),
-            self.cfg.ch,
-        )?;
-        let a2 = Tensor::cat(&[audio_feat, &audio_feat.zeros_like()?], 0)?;
-        let o2 = Tensor::cat(&[one_hot, one_hot], 0)?;
-        // Both branches see the same x_t, so its 1×1 input projection (the largest layer with
-        // the output projection) is computed once and shared by the batch of 2.
         let out = self
             .out_embed
-            .forward(&self.hidden_impl(x_t, 2, &[t, t], &a2, &o2, None)?)?;
+            .forward(&self.cfg_hidden(x_t, t, audio_feat, one_hot)?)?;
         // In f32 and in the wrapper's order: uncond + scale·(cond − uncond), one pass.
         let v = out.flatten_all()?.to_vec1::<f32>()?;
         let (c, u) = v.split_at(v.len() / 2);
@@ -446,6 +434,21 @@ impl FaceUnet {
         one_hot: &Tensor,
         scale: f64,
     ) -> Result<Tensor> {
+        let h = self.cfg_hidden(x_t, t, audio_feat, one_hot)?;
+        let (c, u) = (h.narrow(0, 0, 1)?, h.narrow(0, 1, 1)?);
+        let g = (&u + ((c - &u)? * scale)?)?;
+        self.out_embed.forward(&g)
+    }
+
+    /// Hidden states `(2, T, ch)` of the conditional and the unconditional (audio zeroed) branch
+    /// for a batch-1 input.
+    fn cfg_hidden(
+        &self,
+        x_t: &Tensor,
+        t: usize,
+        audio_feat: &Tensor,
+        one_hot: &Tensor,
+    ) -> Result<Tensor> {
         let (b, frames) = check_btc("x_t", x_t, Some(1), None, self.cfg.in_channel)?;
         check_btc(
             "audio features",
@@ -456,15 +459,13 @@ impl FaceUnet {
         )?;
         let a2 = Tensor::cat(&[audio_feat, &audio_feat.zeros_like()?], 0)?;
         let o2 = Tensor::cat(&[one_hot, one_hot], 0)?;
-        let h = self.hidden_impl(x_t, 2, &[t, t], &a2, &o2, None)?;
-        let (c, u) = (h.narrow(0, 0, 1)?, h.narrow(0, 1, 1)?);
-        let g = (&u + ((c - &u)? * scale)?)?;
-        self.out_embed.forward(&g)
+        // Both branches see the same x_t, so its 1×1 input projection (the largest layer with
+        // the output projection) is computed once and shared by the batch of 2.
+        self.hidden_impl(x_t, 2, &[t, t], &a2, &o2, None)
     }
 
-    /// `x_t` has batch `B / repeat`; each of its items is used for `repeat` consecutive batch
-    /// items of the other inputs.
-    /// Everything before the output projection: `(B, T, ch)`.
+    /// Everything before the output projection: `(B, T, ch)`. `x_t` has batch `B / repeat`;
+    /// each of its items is used for `repeat` consecutive batch items of the other inputs.
     fn hidden_impl(
         &self,
         x_t: &Tensor,

@@ -11,7 +11,7 @@ use candle_core::{Device, Tensor};
 
 use super::face_unet::FaceUnetConfig;
 use super::head_unet::HeadUnetConfig;
-use super::unet_blocks::level_widths;
+use super::unet_blocks::{level_widths, Activation, PaddingMode};
 use super::wav2vec2::random::Rng;
 use crate::{Error, Result};
 
@@ -69,12 +69,70 @@ impl Builder {
         Ok(())
     }
 
+    /// Encoder down levels and decoder up levels for widths `w`; the infusion convs are
+    /// `{encoder,decoder}.infusion_layers.{i}.{infusion}` with `infusion_in(width)` inputs.
+    fn levels(
+        &mut self,
+        w: &[usize],
+        infusion: &str,
+        infusion_in: impl Fn(usize) -> usize,
+    ) -> Result<()> {
+        for i in 0..w.len() - 1 {
+            let (a, b) = (w[i], w[i + 1]);
+            self.conv(&format!("encoder.mle_layers.{i}.mle_layer.0"), b, a, 2)?;
+            self.conv(&format!("encoder.mle_layers.{i}.mle_layer.2"), b, b, 3)?;
+            let p = format!("encoder.infusion_layers.{i}.{infusion}");
+            self.conv(&p, b, infusion_in(b), 3)?;
+        }
+        let r: Vec<usize> = w.iter().rev().copied().collect();
+        for i in 0..r.len() - 1 {
+            let (a, b) = (r[i], r[i + 1]);
+            self.conv_t(&format!("decoder.mle_layers.{i}.mle_layer.0"), a, b, 2)?;
+            self.conv(&format!("decoder.mle_layers.{i}.mle_layer.2"), b, b, 3)?;
+            let p = format!("decoder.infusion_layers.{i}.{infusion}");
+            self.conv(&p, b, infusion_in(b), 3)?;
+        }
+        Ok(())
+    }
+
     /// Input projection, positional table and timestep MLP (identical in both models).
     fn encoder_common(&mut self, ch: usize, c_in: usize) -> Result<()> {
         self.conv("encoder.in_embed.0", ch, c_in, 1)?;
         self.put("encoder.PPE.pe".into(), &[PE_ROWS, 1, ch], 1.0)?;
         self.linear("encoder.embed_timestep.time_embed.0", ch, ch, true)?;
         self.linear("encoder.embed_timestep.time_embed.2", ch, ch, true)
+    }
+}
+
+/// The face model at the released size (5023 FLAME vertices, width 64, wav2vec2-base audio),
+/// without normalisation, with the given multipliers (the released ones are not in our notes).
+pub fn official_size_face_config(ch_multi: &[usize]) -> FaceUnetConfig {
+    FaceUnetConfig {
+        in_channel: 15069,
+        out_channel: 15069,
+        ch: 64,
+        ch_multi: ch_multi.to_vec(),
+        activation: Some(Activation::Swish),
+        norm: None,
+        padding_type: PaddingMode::Reflect,
+        num_identity_classes: 8,
+        audio_dim: 768,
+    }
+}
+
+/// The head model at the released size (3 pose values + flag, width 64).
+pub fn official_size_head_config(ch_multi: &[usize]) -> HeadUnetConfig {
+    HeadUnetConfig {
+        in_channel: 4,
+        out_channel: 3,
+        ch: 64,
+        ch_multi: ch_multi.to_vec(),
+        activation: Some(Activation::Swish),
+        norm: None,
+        padding_type: PaddingMode::Reflect,
+        use_identity: false,
+        num_identity_classes: 8,
+        final_activation: None,
     }
 }
 
@@ -94,48 +152,8 @@ pub fn random_face_checkpoint(cfg: &FaceUnetConfig, seed: u64) -> Result<HashMap
     let mut b = Builder::new(seed);
     b.encoder_common(ch, cfg.in_channel)?;
     b.conv("encoder.in_infuse.0", ch, 2 * ch, 3)?;
-    for i in 0..w.len() - 1 {
-        b.conv(
-            &format!("encoder.mle_layers.{i}.mle_layer.0"),
-            w[i + 1],
-            w[i],
-            2,
-        )?;
-        b.conv(
-            &format!("encoder.mle_layers.{i}.mle_layer.2"),
-            w[i + 1],
-            w[i + 1],
-            3,
-        )?;
-        // The face model's infusion concatenates audio of the level's own width.
-        b.conv(
-            &format!("encoder.infusion_layers.{i}.0"),
-            w[i + 1],
-            2 * w[i + 1],
-            3,
-        )?;
-    }
-    let r: Vec<usize> = w.iter().rev().copied().collect();
-    for i in 0..r.len() - 1 {
-        b.conv_t(
-            &format!("decoder.mle_layers.{i}.mle_layer.0"),
-            r[i],
-            r[i + 1],
-            2,
-        )?;
-        b.conv(
-            &format!("decoder.mle_layers.{i}.mle_layer.2"),
-            r[i + 1],
-            r[i + 1],
-            3,
-        )?;
-        b.conv(
-            &format!("decoder.infusion_layers.{i}.0"),
-            r[i + 1],
-            2 * r[i + 1],
-            3,
-        )?;
-    }
+    // The face model's infusion concatenates audio of the level's own width.
+    b.levels(&w, "0", |c| 2 * c)?;
     b.linear("decoder.style_map", ch, cfg.num_identity_classes, false)?;
     b.linear("decoder.out_embed", cfg.out_channel, ch, true)?;
     b.linear("audio_feature_map", ch, cfg.audio_dim, true)?;
@@ -158,48 +176,8 @@ pub fn random_head_checkpoint(cfg: &HeadUnetConfig, seed: u64) -> Result<HashMap
     let mut b = Builder::new(seed);
     b.encoder_common(ch, cfg.in_channel)?;
     b.conv("encoder.in_infuse.mle_layer.0", ch, 2 * ch, 3)?;
-    for i in 0..w.len() - 1 {
-        b.conv(
-            &format!("encoder.mle_layers.{i}.mle_layer.0"),
-            w[i + 1],
-            w[i],
-            2,
-        )?;
-        b.conv(
-            &format!("encoder.mle_layers.{i}.mle_layer.2"),
-            w[i + 1],
-            w[i + 1],
-            3,
-        )?;
-        // The head's audio stays `ch` wide at every level.
-        b.conv(
-            &format!("encoder.infusion_layers.{i}.mle_layer.0"),
-            w[i + 1],
-            w[i + 1] + ch,
-            3,
-        )?;
-    }
-    let r: Vec<usize> = w.iter().rev().copied().collect();
-    for i in 0..r.len() - 1 {
-        b.conv_t(
-            &format!("decoder.mle_layers.{i}.mle_layer.0"),
-            r[i],
-            r[i + 1],
-            2,
-        )?;
-        b.conv(
-            &format!("decoder.mle_layers.{i}.mle_layer.2"),
-            r[i + 1],
-            r[i + 1],
-            3,
-        )?;
-        b.conv(
-            &format!("decoder.infusion_layers.{i}.mle_layer.0"),
-            r[i + 1],
-            r[i + 1] + ch,
-            3,
-        )?;
-    }
+    // The head's audio stays `ch` wide at every level.
+    b.levels(&w, "mle_layer.0", |c| c + ch)?;
     b.linear("decoder.out_embed", cfg.out_channel, ch, true)?;
     Ok(b.m)
 }
@@ -209,7 +187,7 @@ mod tests {
     use super::*;
     use crate::models::face_unet::FaceUnet;
     use crate::models::head_unet::HeadUnet;
-    use crate::models::unet_blocks::{Activation, PaddingMode, WeightMap};
+    use crate::models::unet_blocks::WeightMap;
 
     #[test]
     fn random_checkpoints_load_and_infer_their_own_config() {
