@@ -451,8 +451,9 @@ fn mean(v: &[f64]) -> f64 {
 /// Pooled standard deviation of the neck angles over all frames and axes (rad).
 fn neck_std(tracks: &[Vec<[f64; 3]>]) -> f64 {
     let all: Vec<f64> = tracks.iter().flatten().flatten().copied().collect();
+    // No frames: no figure (NaN, written as null), rather than a still head's 0.
     let m = mean(&all);
-    (all.iter().map(|v| (v - m).powi(2)).sum::<f64>() / all.len().max(1) as f64).sqrt()
+    (all.iter().map(|v| (v - m).powi(2)).sum::<f64>() / all.len() as f64).sqrt()
 }
 
 fn energy_fit(data: &Path) -> Result<EnergyFit> {
@@ -690,4 +691,24 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     std::fs::write(a.out.join("report.json"), &text)?;
     println!("{text}");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sample_paths_follow_render_naming() {
+        // `facecast render --samples 3 --out d/x.json` writes d/x.json, d/x-1.json, d/x-2.json.
+        let out = Path::new("d/x.json");
+        assert_eq!(sample_path(out, 0), PathBuf::from("d/x.json"));
+        assert_eq!(sample_path(out, 2), PathBuf::from("d/x-2.json"));
+    }
+
+    #[test]
+    fn neck_std_pools_axes_and_frames() {
+        let t = vec![vec![[1.0, -1.0, 1.0], [-1.0, 1.0, -1.0]]];
+        assert!((neck_std(&t) - 1.0).abs() < 1e-12);
+        assert!(neck_std(&[]).is_nan());
+    }
 }
