@@ -1,6 +1,9 @@
 //! Sampler behaviour beyond the recorded traces: DDIM and respacing as reformulations of the
 //! ancestral loop, masks, seeded noise samplers and their distributions.
 
+mod common;
+use common::max_abs;
+
 use candle_core::{DType, Device, Tensor};
 use facecast_runtime::diffusion::noise::{
     read_npy_f32, DispNoise, GaussianNoise, SymmetricUniformNoise, UniformNoise,
@@ -17,19 +20,6 @@ fn cfg(steps: usize, clip: bool) -> DiffusionConfig {
         model_var_type: VarianceType::FixedSmall,
         clip_denoised: clip,
     }
-}
-
-fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar()
-        .unwrap()
 }
 
 fn values(t: &Tensor) -> Vec<f32> {

@@ -1,8 +1,11 @@
 //! The 13 ten-step sampling traces of the official code: every loop step recomputed from the
 //! recorded x_t (≤ 1e-5) and every full loop replayed from the recorded noise (≤ 1e-4).
 
+mod common;
+use common::{data, load, max_abs};
+
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use candle_core::{Device, Tensor};
 use facecast_runtime::diffusion::{FaceInpaint, HeadGuide, RecordedNoise, Sampler, Sampling};
@@ -17,36 +20,12 @@ use serde_json::Value;
 const STEP_TOL: f32 = 1e-5;
 const REPLAY_TOL: f32 = 1e-4;
 
-fn data(p: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(p)
-}
-
-fn load(p: &str) -> HashMap<String, Tensor> {
-    candle_core::safetensors::load(data(p), &Device::Cpu).expect("fixture file")
-}
-
 /// The safetensors header metadata (candle's loader does not expose it).
 fn metadata(path: &Path) -> HashMap<String, String> {
     let bytes = std::fs::read(path).unwrap();
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let header: Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
     serde_json::from_value(header["__metadata__"].clone()).unwrap()
-}
-
-fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims(), "shape mismatch");
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
 }
 
 fn idx(t: &Tensor, k: usize) -> Tensor {

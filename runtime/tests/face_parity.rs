@@ -1,36 +1,12 @@
 //! Face denoiser parity against the official PyTorch code (fixtures in tests/data/face/).
 
-use std::collections::HashMap;
-use std::path::PathBuf;
+mod common;
+use common::{data, load, max_abs};
 
-use candle_core::{Device, Tensor};
+use candle_core::Device;
 use facecast_runtime::models::face_unet::{FaceUnet, FaceUnetConfig};
 use facecast_runtime::models::manifest::face_config_from_args;
 use facecast_runtime::models::unet_blocks::WeightMap;
-
-fn data(p: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(p)
-}
-
-fn load(p: &str) -> HashMap<String, Tensor> {
-    candle_core::safetensors::load(data(p), &Device::Cpu).expect("fixture file")
-}
-
-fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims(), "shape mismatch");
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
-}
 
 fn config(tag: &str, w: &WeightMap) -> FaceUnetConfig {
     let all: serde_json::Value =

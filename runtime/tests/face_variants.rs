@@ -2,33 +2,24 @@
 //! replicate / circular padding, three levels, other sizes), against torch layers
 //! (tests/data/variants, made by scripts/fixtures/make_unet_variants.py).
 
-use std::collections::HashMap;
-use std::path::PathBuf;
+mod common;
+use common::{data, load};
 
-use candle_core::{Device, Tensor};
+use candle_core::Device;
 use facecast_runtime::models::face_unet::FaceUnet;
 use facecast_runtime::models::manifest::face_config_from_args;
 use facecast_runtime::models::unet_blocks::WeightMap;
 
-fn data(p: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data/variants")
-        .join(p)
-}
-
-fn load(p: &str) -> HashMap<String, Tensor> {
-    candle_core::safetensors::load(data(p), &Device::Cpu).expect("fixture file")
-}
-
 fn check(name: &str) {
     let all: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(data("configs.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(data("variants/configs.json")).unwrap())
+            .unwrap();
     let p = &all[name];
     let cfg = face_config_from_args(p, p["audio_dim"].as_u64().unwrap() as usize).unwrap();
-    let w = WeightMap::new(load(&format!("{name}.weights.safetensors")));
+    let w = WeightMap::new(load(&format!("variants/{name}.weights.safetensors")));
     cfg.cross_check(&w).unwrap();
     let model = FaceUnet::load(&cfg, &w, &Device::Cpu).unwrap();
-    let io = load(&format!("{name}.io.safetensors"));
+    let io = load(&format!("variants/{name}.io.safetensors"));
     let t: Vec<usize> = io["t"]
         .to_vec1::<i64>()
         .unwrap()

@@ -3,8 +3,8 @@
 //! ch_multi), against torch layers (tests/data/variants, scripts/fixtures/make_unet_variants.py).
 //! One of them is stored as a torch `.pt` and goes through the PyTorch reader and `convert`.
 
-use std::collections::HashMap;
-use std::path::PathBuf;
+mod common;
+use common::{data, load};
 
 use candle_core::{Device, Tensor};
 use facecast_runtime::models::head_unet::HeadUnet;
@@ -12,16 +12,6 @@ use facecast_runtime::models::manifest::{
     convert_checkpoint, head_config_from_args, load_manifest, read_tensors, LoadedModel, ModelKind,
 };
 use facecast_runtime::models::unet_blocks::WeightMap;
-
-fn data(p: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data/variants")
-        .join(p)
-}
-
-fn load(p: &str) -> HashMap<String, Tensor> {
-    candle_core::safetensors::load(data(p), &Device::Cpu).expect("fixture file")
-}
 
 fn err_of(out: &Tensor, want: &Tensor) -> f32 {
     (out - want)
@@ -37,7 +27,7 @@ fn err_of(out: &Tensor, want: &Tensor) -> f32 {
 }
 
 fn run(model: &HeadUnet, name: &str) -> f32 {
-    let io = load(&format!("{name}.io.safetensors"));
+    let io = load(&format!("variants/{name}.io.safetensors"));
     let t: Vec<usize> = io["t"]
         .to_vec1::<i64>()
         .unwrap()
@@ -53,13 +43,14 @@ fn run(model: &HeadUnet, name: &str) -> f32 {
 
 fn config(name: &str) -> facecast_runtime::models::head_unet::HeadUnetConfig {
     let all: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(data("configs.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(data("variants/configs.json")).unwrap())
+            .unwrap();
     head_config_from_args(&all[name]).unwrap()
 }
 
 fn check(name: &str) {
     let cfg = config(name);
-    let w = WeightMap::new(load(&format!("{name}.weights.safetensors")));
+    let w = WeightMap::new(load(&format!("variants/{name}.weights.safetensors")));
     cfg.cross_check(&w).unwrap();
     let model = HeadUnet::load(&cfg, &w, &Device::Cpu).unwrap();
     let e = run(&model, name);
@@ -81,7 +72,7 @@ fn head_instancefalse_norm_no_activation() {
 fn head_pt_checkpoint_layer_norm_relu_identity_final_activation() {
     let name = "head_layer_relu_identity_finalact";
     // candle's PyTorch reader: flat state dict, shared PE storage, int64 counters absent here.
-    let w = WeightMap::new(read_tensors(&data(&format!("{name}.pt"))).unwrap());
+    let w = WeightMap::new(read_tensors(&data(&format!("variants/{name}.pt"))).unwrap());
     assert!(w.contains("decoder.style_map.weight"));
     assert!(w.contains("decoder.out_embed.0.weight"));
     let cfg = config(name);
@@ -106,7 +97,7 @@ fn convert_pt_with_args_yml_writes_safetensors_and_manifest() {
     )
     .unwrap();
     let out = dir.join("out");
-    let m = convert_checkpoint(&data(&format!("{name}.pt")), Some(&args), &out).unwrap();
+    let m = convert_checkpoint(&data(&format!("variants/{name}.pt")), Some(&args), &out).unwrap();
     assert_eq!(m.kind, ModelKind::Head);
     let d = m.diffusion.clone().unwrap();
     assert_eq!(d.diffusion_steps, 500);
@@ -128,24 +119,32 @@ fn convert_pt_with_args_yml_writes_safetensors_and_manifest() {
         .unwrap()
         .replace("    ch: 8\n", "    ch: 16\n");
     std::fs::write(&args, bad).unwrap();
-    let err = convert_checkpoint(&data(&format!("{name}.pt")), Some(&args), &dir.join("bad"))
-        .unwrap_err()
-        .to_string();
+    let err = convert_checkpoint(
+        &data(&format!("variants/{name}.pt")),
+        Some(&args),
+        &dir.join("bad"),
+    )
+    .unwrap_err()
+    .to_string();
     assert!(err.contains("ch (width)"), "{err}");
     assert!(!dir.join("bad/manifest.json").exists());
 
     // Without args.yml the norm kind of this checkpoint (GroupNorm with 1 group) cannot be read
     // from the shapes: refused, asking for args.yml.
-    let err = convert_checkpoint(&data(&format!("{name}.pt")), None, &dir.join("inferred"))
-        .unwrap_err()
-        .to_string();
+    let err = convert_checkpoint(
+        &data(&format!("variants/{name}.pt")),
+        None,
+        &dir.join("inferred"),
+    )
+    .unwrap_err()
+    .to_string();
     assert!(err.contains("args.yml"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn missing_and_corrupt_checkpoints_are_clear_errors() {
-    let err = read_tensors(&data("does_not_exist.pt"))
+    let err = read_tensors(&data("variants/does_not_exist.pt"))
         .unwrap_err()
         .to_string();
     assert!(err.contains("does_not_exist.pt"), "{err}");
@@ -161,7 +160,7 @@ fn missing_and_corrupt_checkpoints_are_clear_errors() {
 #[test]
 fn convert_without_args_yml_uses_shapes_and_official_defaults() {
     // The official head fixture m124 (swish, no norm, reflect: the official defaults).
-    let src = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/head");
+    let src = data("head");
     let dir =
         std::env::temp_dir().join(format!("facecast-convert-inferred-{}", std::process::id()));
     let m = convert_checkpoint(&src.join("m124.weights.safetensors"), None, &dir).unwrap();
@@ -175,8 +174,8 @@ fn convert_without_args_yml_uses_shapes_and_official_defaults() {
     let LoadedModel::Head(model) = model else {
         panic!("expected a head model")
     };
-    let inp = candle_core::safetensors::load(src.join("inputs.safetensors"), &Device::Cpu).unwrap();
-    let io = candle_core::safetensors::load(src.join("m124.io.safetensors"), &Device::Cpu).unwrap();
+    let inp = load("head/inputs.safetensors");
+    let io = load("head/m124.io.safetensors");
     let out = model
         .forward(&inp["x_t"], &[123], &inp["audio_feat"], None)
         .unwrap();

@@ -2,6 +2,9 @@
 //! models, offline and streaming. Parity of each network is tested in the *_parity tests; these
 //! tests check how the pieces are put together.
 
+mod common;
+use common::data;
+
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
@@ -21,12 +24,6 @@ use facecast_runtime::synth::bundle::{
 use facecast_runtime::synth::render::{render, Keep, RenderOptions};
 use facecast_runtime::synth::streaming::{FeatureOptions, StreamingSynth};
 use facecast_runtime::synth::{Holistic, SynthOptions};
-
-fn data(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(p)
-}
 
 fn diffusion() -> DiffusionConfig {
     DiffusionConfig {

@@ -1,8 +1,10 @@
 //! The differentiable Wav2Vec2 and the encoder pre-training: parity with the inference model
 //! and the HF fixtures, gradient flow, save/load round trip, determinism, frame labels.
 
+mod common;
+use common::{data, load, max_abs};
+
 use std::collections::HashMap;
-use std::path::PathBuf;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
@@ -15,32 +17,8 @@ use facecast_runtime::train::wav2vec2_grad::Wav2Vec2Grad;
 
 const TOL: f32 = 1e-4;
 
-fn data(p: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(p)
-}
-
-fn load(p: &str) -> HashMap<String, Tensor> {
-    candle_core::safetensors::load(data(p), &Device::Cpu).unwrap()
-}
-
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims(), "shape mismatch");
-    a.sub(b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
-}
-
 fn check(name: &str, got: &Tensor, want: &Tensor) {
-    let d = max_abs_diff(got, want);
+    let d = max_abs(got, want);
     println!("{name}: max abs diff {d:.3e}");
     assert!(d <= TOL, "{name}: max abs diff {d} > {TOL}");
 }
@@ -304,7 +282,7 @@ fn training_is_deterministic_for_a_seed() {
     let (l3, _) = run(12);
     assert_eq!(l1, l2);
     for (k, v) in &t1 {
-        assert_eq!(max_abs_diff(v, &t2[k]), 0.0, "{k} differs between runs");
+        assert_eq!(max_abs(v, &t2[k]), 0.0, "{k} differs between runs");
     }
     assert_ne!(l1, l3, "a different seed gave the same losses");
 }

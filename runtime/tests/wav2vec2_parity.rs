@@ -3,8 +3,10 @@
 //! and `tests/data/face/` (3DiFACE order inside the face model), plus loading and error
 //! paths.
 
+mod common;
+use common::{data, load, max_abs};
+
 use std::collections::HashMap;
-use std::path::PathBuf;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
@@ -14,32 +16,8 @@ use facecast_runtime::Error;
 /// The face issue asks for 2e-5 per stage; the wav2vec2 issue for 1e-4.
 const TOL: f32 = 2e-5;
 
-fn data(p: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(p)
-}
-
-fn load(p: &str) -> HashMap<String, Tensor> {
-    candle_core::safetensors::load(data(p), &Device::Cpu).unwrap()
-}
-
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims(), "shape mismatch");
-    a.sub(b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
-}
-
 fn check(name: &str, got: &Tensor, want: &Tensor) -> f32 {
-    let d = max_abs_diff(got, want);
+    let d = max_abs(got, want);
     println!("{name}: max abs diff {d:.3e}");
     assert!(d <= TOL, "{name}: max abs diff {d} > {TOL}");
     d

@@ -7,7 +7,8 @@
 //! * `window_edge_error_report` (ignored; run by hand) prints the transformer's error
 //!   against window length and the effect of the statistics span.
 
-use std::path::PathBuf;
+mod common;
+use common::data;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
@@ -16,12 +17,6 @@ use facecast_runtime::models::wav2vec2::{
     normalize_audio, random_checkpoint, resample_fixed_positions, FrameRate, StreamConfig,
     Wav2Vec2Config, Wav2Vec2Model, Wav2Vec2Stream,
 };
-
-fn data(p: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(p)
-}
 
 fn rel_err(got: &[f32], want: &[f32]) -> f32 {
     assert_eq!(got.len(), want.len());

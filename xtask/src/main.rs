@@ -74,7 +74,10 @@ fn main() -> Result<()> {
 fn bench(name: &str, args: &[String]) -> Result<()> {
     const BENCHES: [&str; 5] = ["stream", "motion", "wav2vec2", "wav2vec2-kernels", "rig"];
     if !BENCHES.contains(&name) {
-        bail!("no benchmark `{name}`: choose one of {}", BENCHES.join(", "));
+        bail!(
+            "no benchmark `{name}`: choose one of {}",
+            BENCHES.join(", ")
+        );
     }
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let status = Command::new(cargo)

@@ -1,5 +1,6 @@
-//! Shared by the binary's end-to-end tests: the fixtures' small random models converted and bundled
-//! with `facecast convert` / `facecast bundle`, and a speech-like WAV file.
+//! Shared by the integration tests: fixture paths and tensors, and for the binary's end-to-end
+//! tests the fixtures' small random models converted and bundled with `facecast convert` /
+//! `facecast bundle`, and a speech-like WAV file.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
@@ -9,6 +10,26 @@ pub fn data(p: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/data")
         .join(p)
+}
+
+/// The fixture tensors of one safetensors file under tests/data.
+pub fn load(p: &str) -> std::collections::HashMap<String, candle_core::Tensor> {
+    candle_core::safetensors::load(data(p), &candle_core::Device::Cpu).expect("fixture file")
+}
+
+/// Largest absolute difference of two same-shaped tensors.
+pub fn max_abs(a: &candle_core::Tensor, b: &candle_core::Tensor) -> f32 {
+    assert_eq!(a.dims(), b.dims(), "shape mismatch");
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
 }
 
 pub fn facecast(args: &[&str]) -> std::process::Output {
