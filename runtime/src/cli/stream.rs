@@ -51,6 +51,10 @@ pub struct OutputArgs {
     /// Never reduce steps or lengthen hops when falling behind real time.
     #[arg(long)]
     pub no_adapt: bool,
+    /// Send each window's first new frames as generated, instead of cross-fading them from the
+    /// previous window's prediction (smoother seams; see the README).
+    #[arg(long)]
+    pub no_crossfade: bool,
     /// No status line.
     #[arg(long, short)]
     pub quiet: bool,
@@ -170,6 +174,7 @@ fn run_engine(
         .chain(layout.clone(), Some(&m.bundle_path()?), m.seed)?;
     let layout = chain.output_layout().clone();
     let mut sched = Scheduler::new(model, plan)?;
+    sched.set_crossfade(!o.no_crossfade);
     // The scheduler may lengthen the context to the models' shortest window.
     let plan = sched.plan();
     let dests = destinations(o)?;

@@ -24,6 +24,9 @@ pub fn record(a: &EvalArgs, wav: &Path, out: &Path, id: &str) -> Result<()> {
         .arg(&a.model)
         .arg("--seed")
         .arg(a.seed.to_string());
+    if a.stream_no_crossfade {
+        cmd.arg("--no-crossfade");
+    }
     if let Some(s) = &a.stream_steps {
         cmd.arg("--steps").arg(s);
     }
