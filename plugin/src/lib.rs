@@ -29,8 +29,12 @@ use worker::{Setup, Worker};
 /// Highest sample rate the delay line is sized for.
 pub const MAX_SAMPLE_RATE: f32 = 192_000.0;
 /// Seconds of host audio the ring holds. The ingest thread drains it within a millisecond or so;
-/// this is headroom for a descheduled thread, and for offline renders far faster than real time.
+/// this is headroom for a descheduled thread.
 pub const RING_SECONDS: f32 = 4.0;
+/// The same in an offline render, where the host calls `process` back to back, hundreds of times
+/// faster than real time: a busy machine that leaves the ingest thread waiting for a few
+/// milliseconds must not cost samples.
+pub const OFFLINE_RING_SECONDS: f32 = 30.0;
 /// In real time, anchor the time tags to the wall clock this often (seconds of audio).
 const ANCHOR_EVERY_S: f32 = 0.25;
 /// Control slots kept free for the messages that matter (restart, end, gap) over anchors.
@@ -148,6 +152,13 @@ impl Facecast {
 
     /// Stops the workers of the current activation after the audio already handed over.
     fn retire_worker(&mut self) {
+        if let Some(rt) = self.rt.as_mut() {
+            // Samples dropped at the very end still count: the worker sends their frames (made
+            // from silence), so the animation covers all the audio the host played.
+            if !rt.announce_gap() {
+                self.shared.lost_controls.fetch_add(1, Ordering::Relaxed);
+            }
+        }
         // Dropping the producers tells the worker the stream ended.
         self.rt = None;
         if let Some(w) = self.worker.take() {
@@ -219,9 +230,14 @@ impl Plugin for Facecast {
         delay.set_delay(latency as usize);
         context.set_latency_samples(latency);
 
-        let (audio, audio_rx) = rtrb::RingBuffer::new((sr * RING_SECONDS) as usize);
-        let (controls, controls_rx) = rtrb::RingBuffer::new(1024);
         let offline = config.process_mode == ProcessMode::Offline;
+        let seconds = if offline {
+            OFFLINE_RING_SECONDS
+        } else {
+            RING_SECONDS
+        };
+        let (audio, audio_rx) = rtrb::RingBuffer::new((sr * seconds) as usize);
+        let (controls, controls_rx) = rtrb::RingBuffer::new(1024);
         let setup = Setup {
             sample_rate: sr.round() as u32,
             offline,

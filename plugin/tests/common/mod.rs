@@ -37,6 +37,17 @@ pub fn bundled() -> PathBuf {
             "release" => vec!["--release".into()],
             p => vec!["--profile".into(), p.into()],
         };
+        // `cargo test` builds the plugin library in `deps/` and does not copy it up to
+        // `target/<profile>/` (only `cargo build` does), where the bundler takes it from: copy it,
+        // so the bundle holds the library of this very build.
+        let name = format!(
+            "{}facecast_plugin{}",
+            std::env::consts::DLL_PREFIX,
+            std::env::consts::DLL_SUFFIX
+        );
+        let built = target.join(&profile).join("deps").join(&name);
+        std::fs::copy(&built, target.join(&profile).join(&name))
+            .unwrap_or_else(|e| panic!("copy {}: {e}", built.display()));
         // The bundler reads `bundler.toml` from the working directory.
         std::env::set_current_dir(root()).unwrap();
         nice_plug_xtask::bundle(&target, "facecast-plugin", &args, false).expect("bundle");
@@ -71,6 +82,29 @@ pub fn frames_for(samples: usize, rate: u32) -> u64 {
     facecast_runtime::engine::plan::frames_for_samples(n16)
 }
 
+/// An offline render sends frames much faster than real time; a loaded machine may not run the
+/// receiving thread for a while, and loopback drops what overflows the socket buffer. Ask for 4 MB
+/// (forced when running as root, else up to the system's maximum).
+fn big_receive_buffer(sock: &UdpSocket) {
+    use std::os::fd::AsRawFd;
+    let size: libc::c_int = 4 << 20;
+    for opt in [libc::SO_RCVBUFFORCE, libc::SO_RCVBUF] {
+        // SAFETY: a valid socket and an int-sized option value.
+        let r = unsafe {
+            libc::setsockopt(
+                sock.as_raw_fd(),
+                libc::SOL_SOCKET,
+                opt,
+                &size as *const libc::c_int as *const libc::c_void,
+                std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+            )
+        };
+        if r == 0 {
+            return;
+        }
+    }
+}
+
 /// Receives and decodes frames on a loopback port.
 pub struct Receiver {
     pub port: u16,
@@ -81,6 +115,7 @@ pub struct Receiver {
 impl Receiver {
     pub fn start(profile: Profile, character: &str) -> Self {
         let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+        big_receive_buffer(&sock);
         sock.set_read_timeout(Some(Duration::from_millis(50)))
             .unwrap();
         let port = sock.local_addr().unwrap().port();
