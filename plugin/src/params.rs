@@ -137,6 +137,10 @@ impl FacecastParams {
                         v.to_string()
                     }
                 }))
+                .with_string_to_value(Arc::new(|s| match s.trim() {
+                    "preset" => Some(0),
+                    t => t.parse().ok(),
+                }))
                 .non_automatable(),
             guidance: FloatParam::new(
                 "Guidance scale",
