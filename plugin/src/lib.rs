@@ -103,8 +103,11 @@ impl Realtime {
         };
         if let Ok(chunk) = self.audio.write_chunk_uninit(fit) {
             let scale = 1.0 / channels.len().max(1) as f32;
+            // Subnormal input is zeroed with bit tests before any arithmetic touches it: on many
+            // CPUs an add or multiply on a subnormal takes a slow path many times as long.
+            let flush = |x: f32| if x.is_subnormal() { 0.0 } else { x };
             chunk.fill_from_iter(
-                (0..fit).map(|i| channels.iter().map(|c| c[i]).sum::<f32>() * scale),
+                (0..fit).map(|i| channels.iter().map(|c| flush(c[i])).sum::<f32>() * scale),
             );
         }
         if fit < n {
