@@ -6,7 +6,6 @@
 #[path = "../tests/direct/mod.rs"]
 mod direct;
 
-use std::cell::Cell;
 use std::time::{Duration, Instant};
 
 use direct::*;
@@ -42,10 +41,7 @@ fn main() {
             .map(|i| (i as f32 * 0.013).sin() * 0.3)
             .collect();
         let mut audio = vec![signal.clone(), signal.clone()];
-        let mut ctx = Process {
-            transport: Transport::new(rate),
-            latency: Cell::new(None),
-        };
+        let mut ctx = Process::new(PluginApi::Clap, Transport::new(rate));
         let mut times = Vec::with_capacity(blocks);
         let mut copies = Vec::with_capacity(blocks);
         let mut scratch = vec![vec![0.0f32; block]; 2];

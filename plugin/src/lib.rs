@@ -231,6 +231,7 @@ impl Plugin for Facecast {
         let max_latency = latency_samples(Preset::Quality, MAX_SAMPLE_RATE.max(sr)) as usize;
         let mut delay = DelayLine::new(channels, max_latency, config.max_buffer_size as usize);
         delay.set_delay(latency as usize);
+        self.shared.latency.store(latency, Ordering::Release);
         context.set_latency_samples(latency);
 
         let offline = config.process_mode == ProcessMode::Offline;
@@ -303,9 +304,17 @@ impl Plugin for Facecast {
         let preset = self.params.preset.value().preset();
         if preset != rt.preset {
             rt.preset = preset;
-            let latency = latency_samples(preset, rt.sample_rate);
-            rt.delay.set_delay(latency as usize);
-            context.set_latency_samples(latency);
+            if context.plugin_api() == PluginApi::Clap {
+                // CLAP lets the latency change only in `activate`: ask for a restart and keep
+                // delaying (and reporting) the old latency until then.
+                context.request_restart();
+            } else {
+                // VST3 hosts re-read the latency when told it changed.
+                let latency = latency_samples(preset, rt.sample_rate);
+                rt.delay.set_delay(latency as usize);
+                shared.latency.store(latency, Ordering::Release);
+                context.set_latency_samples(latency);
+            }
         }
 
         let t = context.transport();

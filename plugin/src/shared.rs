@@ -1,6 +1,6 @@
 //! What the audio thread tells the worker, and the counters everyone can read without a lock.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicU8, Ordering};
 
 /// A message from `process` to the worker, placed at a position of the mono stream (samples
 /// handed over plus samples dropped), so the worker applies it between exactly the right samples.
@@ -58,6 +58,8 @@ pub struct Shared {
     pub frames_sent: AtomicU64,
     /// 16 kHz samples skipped in real time when the engine fell more than a few seconds behind.
     pub skipped_samples: AtomicU64,
+    /// The latency `process` applies and reports now (samples), for the time tags.
+    pub latency: AtomicU32,
     /// Test hook: the ingest thread stops reading the ring while set (a stalled worker).
     pub pause_ingest: AtomicBool,
 }

@@ -637,7 +637,7 @@ impl Engine {
             .or(self.anchors.front())
             .copied()
             .unwrap_or((seg.start, crate::shared::wall_ns()));
-        let latency = crate::latency_samples(self.params.preset.value().preset(), sr as f32);
+        let latency = self.shared.latency.load(Ordering::Acquire);
         let heard_s = (at as f64 - apos as f64 + latency as f64) / sr;
         let stamp: SystemTime =
             UNIX_EPOCH + Duration::from_nanos(awall) + Duration::from_secs_f64(heard_s.max(0.0));

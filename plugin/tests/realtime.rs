@@ -6,7 +6,6 @@
 mod common;
 mod direct;
 
-use std::cell::Cell;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
@@ -56,10 +55,7 @@ fn process_never_allocates_and_a_stalled_worker_never_stalls_it() {
         speech[..n].iter().map(|x| -x).collect(),
     ];
     let mut audio = input.clone();
-    let mut ctx = Process {
-        transport: transport(rate, Some(0)),
-        latency: Cell::new(None),
-    };
+    let mut ctx = Process::new(PluginApi::Clap, transport(rate, Some(0)));
     let paused_until = 6 * rate as usize / block * block;
     let mut at = 0;
     while at < n {
@@ -129,35 +125,50 @@ fn process_never_allocates_and_a_stalled_worker_never_stalls_it() {
     drop(p);
 }
 
+/// VST3 hosts re-read the latency when told: the new delay applies at once. CLAP allows a
+/// latency change only in `activate`: the plugin asks for a restart, keeps the old delay until
+/// then, and the next activation reports the new latency.
 #[test]
-fn a_preset_change_in_process_reports_the_new_latency() {
+fn a_preset_change_in_process_updates_the_latency() {
     let rate = 44_100.0f32;
     let rx = Receiver::start(Profile::Arkit, "preset");
-    let mut p = plugin("preset", rx.port);
-    let before = activate(&mut p, 1, rate, 1024, ProcessMode::Realtime) as usize;
-    assert_eq!(before as u32, latency_samples(Preset::Balanced, rate));
-    let input: Vec<f32> = speech(rate as u32, 1.0);
-    let n = input.len() / 1000 * 1000;
-    let mut audio = vec![input[..n].to_vec()];
-    let mut ctx = Process {
-        transport: transport(rate, None),
-        latency: Cell::new(None),
-    };
-    let change = n / 2;
-    for at in (0..n).step_by(1000) {
-        if at == change {
-            set_param(p.facecast_params(), "preset", 2.0);
+    for api in [PluginApi::Vst3, PluginApi::Clap] {
+        let mut p = plugin("preset", rx.port);
+        let before = activate(&mut p, 1, rate, 1024, ProcessMode::Realtime) as usize;
+        assert_eq!(before as u32, latency_samples(Preset::Balanced, rate));
+        let input: Vec<f32> = speech(rate as u32, 1.0);
+        let n = input.len() / 1000 * 1000;
+        let mut audio = vec![input[..n].to_vec()];
+        let mut ctx = Process::new(api, transport(rate, None));
+        let change = n / 2;
+        for at in (0..n).step_by(1000) {
+            if at == change {
+                set_param(p.facecast_params(), "preset", 2.0);
+            }
+            process_block(&mut p, &mut ctx, &mut audio, at..at + 1000, &mut |f| {
+                assert_no_alloc(f)
+            });
         }
-        process_block(&mut p, &mut ctx, &mut audio, at..at + 1000, &mut |f| {
-            assert_no_alloc(f)
-        });
+        let after = latency_samples(Preset::LowLatency, rate) as usize;
+        assert_delayed(&input[..change], &audio[0][..change], before, "before");
+        if api == PluginApi::Vst3 {
+            assert_eq!(ctx.latency.get(), Some(after as u32));
+            assert_eq!(ctx.restarts.get(), 0);
+            for i in change..n {
+                assert_eq!(audio[0][i], input[i - after], "sample {i} after the change");
+            }
+        } else {
+            assert_eq!(
+                ctx.latency.get(),
+                None,
+                "CLAP: no latency change outside activate"
+            );
+            assert_eq!(ctx.restarts.get(), 1, "CLAP: one restart requested");
+            assert_delayed(&input[..n], &audio[0], before, "until the restart");
+            p.deactivate();
+            let again = activate(&mut p, 1, rate, 1024, ProcessMode::Realtime);
+            assert_eq!(again as usize, after, "the restart reports the new latency");
+        }
+        p.deactivate();
     }
-    let after = latency_samples(Preset::LowLatency, rate) as usize;
-    assert_eq!(ctx.latency.get(), Some(after as u32));
-    // Before the change the old delay, after it the new one.
-    assert_delayed(&input[..change], &audio[0][..change], before, "before");
-    for i in change..n {
-        assert_eq!(audio[0][i], input[i - after], "sample {i} after the change");
-    }
-    p.deactivate();
 }

@@ -24,13 +24,26 @@ impl ActivateContext<Facecast> for Activate {
 }
 
 pub struct Process {
+    pub api: PluginApi,
     pub transport: Transport,
     pub latency: Cell<Option<u32>>,
+    pub restarts: Cell<u32>,
+}
+
+impl Process {
+    pub fn new(api: PluginApi, transport: Transport) -> Self {
+        Self {
+            api,
+            transport,
+            latency: Cell::new(None),
+            restarts: Cell::new(0),
+        }
+    }
 }
 
 impl ProcessContext<Facecast> for Process {
     fn plugin_api(&self) -> PluginApi {
-        PluginApi::Clap
+        self.api
     }
     fn execute_background(&self, _task: ()) {}
     fn execute_gui(&self, _task: ()) {}
@@ -49,7 +62,9 @@ impl ProcessContext<Facecast> for Process {
     fn set_latency_samples(&self, samples: u32) {
         self.latency.set(Some(samples));
     }
-    fn request_restart(&self) {}
+    fn request_restart(&self) {
+        self.restarts.set(self.restarts.get() + 1);
+    }
     fn set_current_voice_capacity(&self, _capacity: u32) {}
 }
 
