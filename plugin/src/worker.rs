@@ -197,6 +197,15 @@ fn ingest(
                 }
                 Control::Anchor { wall_ns, .. } => Some(Item::Anchor { at: pos, wall_ns }),
                 Control::Gap { samples, .. } => {
+                    nice_warn!(
+                        "facecast: cannot keep up{}: {samples} samples did not fit the ring and \
+                         are animated as silence",
+                        if setup.offline {
+                            " with the offline render"
+                        } else {
+                            ""
+                        }
+                    );
                     // Silence of the same length keeps every later frame on the host's clock.
                     let zeros = [0.0f32; 1024];
                     let mut left = samples;
