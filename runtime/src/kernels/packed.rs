@@ -3,8 +3,8 @@
 //! The transformer's linears run on few rows (a window is 30–100 frames) against large weights,
 //! where a general GEMM spends its time packing and runs AVX2 kernels (the `gemm` crate has no
 //! AVX-512 path on stable Rust). Here W is stored in panels of 32 output columns, `k`-major, so an
-//! AVX-512 micro-kernel streams a panel from cache while 8 rows of x are broadcast against it:
-//! 16 accumulators, no packing per call. Panels are split across threads. Each output is one FMA
+//! AVX-512 micro-kernel streams a panel from cache while up to 12 rows of x are broadcast against
+//! it (24 accumulators), no packing per call. Panels are split across threads. Each output is one FMA
 //! chain over `k` in order, as a plain dot product.
 //!
 //! Without AVX-512 at run time the weight stays in PyTorch layout and the general [`sgemm`] runs.
@@ -18,8 +18,9 @@ use super::norm::add_bias_rows;
 
 /// Output columns per panel (two 16-lane registers).
 const PANEL: usize = 32;
-/// Rows of x per micro-kernel call.
-const ROWS: usize = 8;
+/// Most rows of x per micro-kernel call (24 accumulators + 2 weight registers + 1 broadcast
+/// of the 32 AVX-512 registers).
+const ROWS: usize = 12;
 
 enum Weights {
     /// `[out, in]`, row-major (PyTorch layout).
@@ -126,9 +127,13 @@ impl PackedLinear {
                 let panel = &p[pi * panel_len..(pi + 1) * panel_len];
                 let col0 = pi * PANEL;
                 let cols = PANEL.min(self.out - col0);
+                // Rows split evenly over the tiles (49 rows: 10+10+10+10+9, not 12·4 + 1): each
+                // tile streams the whole panel, so a nearly empty last tile would cost as much.
+                let tiles = t.div_ceil(ROWS);
+                let (base, extra) = (t / tiles, t % tiles);
                 let mut r0 = 0;
-                while r0 < t {
-                    let rows = ROWS.min(t - r0);
+                for tile in 0..tiles {
+                    let rows = base + usize::from(tile < extra);
                     // SAFETY: AVX-512F was detected when the panels were built; each (row, column)
                     // of `y` is written by exactly one panel, so threads never overlap, and all
                     // indices stay within `t * out` (checked above).
@@ -205,7 +210,7 @@ mod avx512 {
 
     use super::{PANEL, ROWS};
 
-    /// `rows` (≤ 8) rows of x against one panel; writes `cols` (≤ 32) columns of y, plus bias.
+    /// `rows` (≤ 12) rows of x against one panel; writes `cols` (≤ 32) columns of y, plus bias.
     ///
     /// # Safety
     /// AVX-512F must be available; `y` must be valid for `rows` rows of stride `ldy` and `cols`
@@ -224,6 +229,10 @@ mod avx512 {
         cols: usize,
     ) {
         match rows {
+            12 => tile_n::<12>(panel, x, k, ldx, bias, y, ldy, cols),
+            11 => tile_n::<11>(panel, x, k, ldx, bias, y, ldy, cols),
+            10 => tile_n::<10>(panel, x, k, ldx, bias, y, ldy, cols),
+            9 => tile_n::<9>(panel, x, k, ldx, bias, y, ldy, cols),
             8 => tile_n::<8>(panel, x, k, ldx, bias, y, ldy, cols),
             7 => tile_n::<7>(panel, x, k, ldx, bias, y, ldy, cols),
             6 => tile_n::<6>(panel, x, k, ldx, bias, y, ldy, cols),
@@ -318,10 +327,12 @@ mod tests {
 
     #[test]
     fn matches_a_f64_reference_on_ragged_shapes() {
-        // Row counts around the 8-row tile, columns around the 32-column panel, both paths.
+        // Row counts around the 12-row tile, columns around the 32-column panel, both paths.
         for &(t, inp, out) in &[
             (1, 5, 1),
             (7, 33, 31),
+            (13, 21, 35),
+            (25, 40, 64),
             (8, 64, 32),
             (9, 16, 33),
             (17, 100, 70),
