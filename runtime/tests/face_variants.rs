@@ -3,7 +3,7 @@
 //! (tests/data/variants, made by scripts/fixtures/make_unet_variants.py).
 
 mod common;
-use common::{data, load};
+use common::{data, load, max_abs};
 
 use candle_core::Device;
 use facecast_runtime::models::face_unet::FaceUnet;
@@ -29,15 +29,7 @@ fn check(name: &str) {
     let out = model
         .forward(&io["x_t"], &t, &io["audio_feat"], &io["one_hot"])
         .unwrap();
-    let e = (out - &io["out"])
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap();
-    let e = e.to_scalar::<f32>().unwrap();
+    let e = max_abs(&out, &io["out"]);
     println!("{name}: max abs error {e:.3e}");
     assert!(e <= 1e-5, "{name}: {e}");
 }

@@ -4,27 +4,14 @@
 //! One of them is stored as a torch `.pt` and goes through the PyTorch reader and `convert`.
 
 mod common;
-use common::{data, load};
+use common::{data, load, max_abs};
 
-use candle_core::{Device, Tensor};
+use candle_core::Device;
 use facecast_runtime::models::head_unet::HeadUnet;
 use facecast_runtime::models::manifest::{
     convert_checkpoint, head_config_from_args, load_manifest, read_tensors, LoadedModel, ModelKind,
 };
 use facecast_runtime::models::unet_blocks::WeightMap;
-
-fn err_of(out: &Tensor, want: &Tensor) -> f32 {
-    (out - want)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
-}
 
 fn run(model: &HeadUnet, name: &str) -> f32 {
     let io = load(&format!("variants/{name}.io.safetensors"));
@@ -38,7 +25,7 @@ fn run(model: &HeadUnet, name: &str) -> f32 {
     let out = model
         .forward(&io["x_t"], &t, &io["audio_feat"], oh)
         .unwrap();
-    err_of(&out, &io["out"])
+    max_abs(&out, &io["out"])
 }
 
 fn config(name: &str) -> facecast_runtime::models::head_unet::HeadUnetConfig {
@@ -179,6 +166,6 @@ fn convert_without_args_yml_uses_shapes_and_official_defaults() {
     let out = model
         .forward(&inp["x_t"], &[123], &inp["audio_feat"], None)
         .unwrap();
-    assert!(err_of(&out, &io["out_cond"]) <= 1e-5);
+    assert!(max_abs(&out, &io["out_cond"]) <= 1e-5);
     let _ = std::fs::remove_dir_all(&dir);
 }

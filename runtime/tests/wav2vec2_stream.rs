@@ -8,7 +8,7 @@
 //!   against window length and the effect of the statistics span.
 
 mod common;
-use common::data;
+use common::{data, max_abs};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
@@ -179,16 +179,7 @@ fn face_tiny_stream_video_frames_sit_at_fixed_positions() {
             .last_hidden_state
             .squeeze(0)
             .unwrap();
-        let d = off
-            .sub(&w.last_hidden_state)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap();
-        assert!(d.to_scalar::<f32>().unwrap() <= 1e-5);
+        assert!(max_abs(&off, &w.last_hidden_state) <= 1e-5);
     }
     // Hop 4: windows end at frames 4, 8, …, 32.
     let ends: Vec<usize> = windows
