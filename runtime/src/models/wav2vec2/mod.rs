@@ -21,7 +21,7 @@
 
 mod cnn;
 mod encoder;
-pub(crate) mod random;
+mod random;
 pub mod stream;
 
 pub use random::random_checkpoint;
