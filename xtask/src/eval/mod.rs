@@ -230,12 +230,17 @@ fn render(
     if let Some(g) = guidance {
         cmd.arg("--guidance").arg(g.to_string());
     }
+    run_facecast(a, cmd, "render", id)
+}
+
+/// Runs a `facecast` command built by the caller; its stderr is the error when it fails.
+fn run_facecast(a: &EvalArgs, mut cmd: Command, what: &str, id: &str) -> Result<()> {
     let o = cmd
         .output()
         .with_context(|| format!("running {}", a.facecast.display()))?;
     if !o.status.success() {
         bail!(
-            "facecast render failed on {id}: {}",
+            "facecast {what} failed on {id}: {}",
             String::from_utf8_lossy(&o.stderr)
         );
     }

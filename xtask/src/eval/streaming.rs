@@ -5,7 +5,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use anyhow::{bail, Context, Result};
+use anyhow::Result;
 
 use super::EvalArgs;
 
@@ -33,16 +33,7 @@ pub fn record(a: &EvalArgs, wav: &Path, out: &Path, id: &str) -> Result<()> {
     if let Some(g) = a.guidance {
         cmd.arg("--guidance").arg(g.to_string());
     }
-    let o = cmd
-        .output()
-        .with_context(|| format!("running {}", a.facecast.display()))?;
-    if !o.status.success() {
-        bail!(
-            "facecast stream failed on {id}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-    }
-    Ok(())
+    super::run_facecast(a, cmd, "stream", id)
 }
 
 /// `(streaming − offline) / |offline|`; `None` when either is not finite or offline is 0.
