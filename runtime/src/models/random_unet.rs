@@ -121,4 +121,20 @@ mod tests {
         assert_eq!(v(&a[k]), v(&w.get(k, &[8, 4, 1], &Device::Cpu).unwrap()));
         assert_ne!(v(&a[k]), v(&b[k]));
     }
+
+    #[test]
+    fn normalised_and_identity_variants_load_too() {
+        use crate::models::unet_blocks::NormKind;
+        let mut face = official_size_face_config(&[1, 2, 4]);
+        (face.in_channel, face.out_channel, face.ch, face.audio_dim) = (12, 12, 32, 16);
+        face.norm = Some(NormKind::Group);
+        let w = WeightMap::new(random_face_checkpoint(&face, 1).unwrap());
+        FaceUnet::load(&face, &w, &Device::Cpu).unwrap();
+        let mut head = official_size_head_config(&[1, 2]);
+        head.ch = 8;
+        head.norm = Some(NormKind::Layer);
+        head.use_identity = true;
+        let w = WeightMap::new(random_head_checkpoint(&head, 2).unwrap());
+        HeadUnet::load(&head, &w, &Device::Cpu).unwrap();
+    }
 }

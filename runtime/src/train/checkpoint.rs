@@ -84,6 +84,36 @@ impl Specs {
             ))),
         }
     }
+    /// Encoder down and decoder up levels for widths `w`: `mle_layers.{i}` (conv k2 or
+    /// transposed conv k2, then conv k3 at `act_idx`) and the infusion conv at
+    /// `infusion_layers.{i}{infusion}.0` with `infusion_in(width)` inputs and its norm.
+    fn levels(
+        &mut self,
+        w: &[usize],
+        act_idx: usize,
+        infusion: &str,
+        infusion_in: impl Fn(usize) -> usize,
+        norm: Option<NormKind>,
+    ) -> Result<()> {
+        let rev: Vec<usize> = w.iter().rev().copied().collect();
+        for (side, widths) in [("encoder", w), ("decoder", rev.as_slice())] {
+            for i in 0..widths.len() - 1 {
+                let (bi, bo) = (widths[i], widths[i + 1]);
+                let m = format!("{side}.mle_layers.{i}.mle_layer");
+                if side == "encoder" {
+                    self.conv(&format!("{m}.0"), bo, bi, 2);
+                } else {
+                    self.conv_t(&format!("{m}.0"), bi, bo, 2);
+                }
+                self.conv(&format!("{m}.{act_idx}"), bo, bo, 3);
+                let f = format!("{side}.infusion_layers.{i}{infusion}");
+                self.conv(&format!("{f}.0"), bo, infusion_in(bo), 3);
+                self.norm(&format!("{f}.{act_idx}"), bo, norm)?;
+            }
+        }
+        Ok(())
+    }
+
     fn time(&mut self, ch: usize) {
         self.linear("encoder.embed_timestep.time_embed.0", ch, ch, true, false);
         self.linear("encoder.embed_timestep.time_embed.2", ch, ch, true, false);
@@ -115,39 +145,8 @@ fn face_specs(cfg: &FaceUnetConfig) -> Result<Specs> {
     s.time(ch);
     s.conv("encoder.in_infuse.0", ch, 2 * ch, 3);
     s.norm(&format!("encoder.in_infuse.{act_idx}"), ch, cfg.norm)?;
-    for i in 0..cfg.levels() {
-        let (bi, bo) = (w[i], w[i + 1]);
-        s.conv(&format!("encoder.mle_layers.{i}.mle_layer.0"), bo, bi, 2);
-        s.conv(
-            &format!("encoder.mle_layers.{i}.mle_layer.{act_idx}"),
-            bo,
-            bo,
-            3,
-        );
-        s.conv(&format!("encoder.infusion_layers.{i}.0"), bo, 2 * bo, 3);
-        s.norm(
-            &format!("encoder.infusion_layers.{i}.{act_idx}"),
-            bo,
-            cfg.norm,
-        )?;
-    }
-    let rev: Vec<usize> = w.iter().rev().copied().collect();
-    for i in 0..cfg.levels() {
-        let (bi, bo) = (rev[i], rev[i + 1]);
-        s.conv_t(&format!("decoder.mle_layers.{i}.mle_layer.0"), bi, bo, 2);
-        s.conv(
-            &format!("decoder.mle_layers.{i}.mle_layer.{act_idx}"),
-            bo,
-            bo,
-            3,
-        );
-        s.conv(&format!("decoder.infusion_layers.{i}.0"), bo, 2 * bo, 3);
-        s.norm(
-            &format!("decoder.infusion_layers.{i}.{act_idx}"),
-            bo,
-            cfg.norm,
-        )?;
-    }
+    // The face's infusion concatenates audio of the level's own width.
+    s.levels(&w, act_idx, "", |c| 2 * c, cfg.norm)?;
     s.linear(
         "decoder.style_map",
         ch,
@@ -174,49 +173,8 @@ fn head_specs(cfg: &HeadUnetConfig) -> Result<Specs> {
         ch,
         cfg.norm,
     )?;
-    for i in 0..cfg.levels() {
-        let (bi, bo) = (w[i], w[i + 1]);
-        s.conv(&format!("encoder.mle_layers.{i}.mle_layer.0"), bo, bi, 2);
-        s.conv(
-            &format!("encoder.mle_layers.{i}.mle_layer.{act_idx}"),
-            bo,
-            bo,
-            3,
-        );
-        s.conv(
-            &format!("encoder.infusion_layers.{i}.mle_layer.0"),
-            bo,
-            bo + ch,
-            3,
-        );
-        s.norm(
-            &format!("encoder.infusion_layers.{i}.mle_layer.{act_idx}"),
-            bo,
-            cfg.norm,
-        )?;
-    }
-    let rev: Vec<usize> = w.iter().rev().copied().collect();
-    for i in 0..cfg.levels() {
-        let (bi, bo) = (rev[i], rev[i + 1]);
-        s.conv_t(&format!("decoder.mle_layers.{i}.mle_layer.0"), bi, bo, 2);
-        s.conv(
-            &format!("decoder.mle_layers.{i}.mle_layer.{act_idx}"),
-            bo,
-            bo,
-            3,
-        );
-        s.conv(
-            &format!("decoder.infusion_layers.{i}.mle_layer.0"),
-            bo,
-            bo + ch,
-            3,
-        );
-        s.norm(
-            &format!("decoder.infusion_layers.{i}.mle_layer.{act_idx}"),
-            bo,
-            cfg.norm,
-        )?;
-    }
+    // The head's audio stays `ch` wide at every level.
+    s.levels(&w, act_idx, ".mle_layer", |c| c + ch, cfg.norm)?;
     if cfg.use_identity {
         s.linear(
             "decoder.style_map",
