@@ -11,6 +11,7 @@ PACKAGES=(
   liblo-tools                # oscdump: an independent OSC decoder the protocol tests compare against
   libasound2-dev             # ALSA capture (cpal)
   libjack-jackd2-dev jackd2  # JACK capture; the live test runs a JACK server with the dummy backend
+  procps                     # pgrep: scripts/test.sh checks that no JACK server is alive
 )
 
 SUDO=""

@@ -7,6 +7,11 @@ cd "$(dirname "$0")/.."
 # The live-capture test needs a JACK server; the dummy backend needs no sound card.
 export JACK_NO_START_SERVER=1
 if ! jack_lsp >/dev/null 2>&1; then
+  # With no JACK server process alive, every entry of JACK's shared registry is stale (a killed
+  # server never removes its own, and the registry holds eight); clear them so jackd can start.
+  if ! pgrep -x 'jackd|jackdbus' >/dev/null; then
+    rm -rf /dev/shm/jack-shm-registry /dev/shm/jack-[0-9]* /dev/shm/jack_*
+  fi
   jackd --no-realtime -d dummy -r 48000 -p 512 -C 2 -P 2 >"${TMPDIR:-/tmp}/facecast-jackd.log" 2>&1 &
   JACKD_PID=$!
   trap 'kill $JACKD_PID 2>/dev/null; wait $JACKD_PID 2>/dev/null' EXIT

@@ -136,29 +136,7 @@ fn live_jack_input_streams_frames_over_osc() {
 #[test]
 fn a_vanishing_device_stops_cleanly_and_keeps_the_frames() {
     // A JACK server of our own, so killing it does not disturb the other tests.
-    let name = format!("facecast_vanish_{}", std::process::id());
-    let mut server = Command::new("jackd")
-        .args([
-            "-n",
-            &name,
-            "--no-realtime",
-            "-d",
-            "dummy",
-            "-r",
-            "44100",
-            "-p",
-            "256",
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("jackd (Debian package jackd2) is needed for this test");
-    let ok = Command::new("jack_wait")
-        .args(["-s", &name, "-w", "-t", "10"])
-        .stdout(Stdio::null())
-        .status()
-        .unwrap();
-    assert!(ok.success(), "the test's JACK server did not start");
+    let (name, mut server) = own_jack_server();
     let (bundle, _) = model_dir("vanish");
     let dir = bundle.parent().unwrap().to_path_buf();
     let (rec, stats) = (dir.join("v.json"), dir.join("v-stats.json"));
@@ -203,4 +181,51 @@ fn a_vanishing_device_stops_cleanly_and_keeps_the_frames() {
     let st: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
     assert!(st["stopped_by"].as_str().unwrap().contains("JACK"), "{st}");
+}
+
+/// Starts a JACK server (dummy backend) and waits until it answers. The name is fixed, not made
+/// per run: a killed server leaves its entry in JACK's shared registry (eight servers at most), and
+/// only a server of the same name reclaims it, so per-run names filled the registry after seven runs
+/// ("Too many servers already active"). A server that does not come up within 20 s is killed and
+/// tried again (the same when it exits at once); after three tries the test fails with jackd's own log.
+fn own_jack_server() -> (String, std::process::Child) {
+    let name = "facecast_vanish".to_string();
+    let mut logs = String::new();
+    for attempt in 0..3 {
+        let log = std::env::temp_dir().join(format!("{name}.log"));
+        let mut server = Command::new("jackd")
+            .args(["-n", &name, "--no-realtime", "-d", "dummy"])
+            .args(["-r", "44100", "-p", "256"])
+            .stdout(std::fs::File::create(&log).unwrap())
+            .stderr(std::fs::File::create(log.with_extension("err")).unwrap())
+            .spawn()
+            .expect("jackd (Debian package jackd2) is needed for this test");
+        // Polled so that a jackd which exits at once (its log says why) fails this try at once.
+        let t0 = Instant::now();
+        let up = loop {
+            if server.try_wait().unwrap().is_some() || t0.elapsed() > Duration::from_secs(20) {
+                break false;
+            }
+            let check = Command::new("jack_wait")
+                .args(["-s", &name, "-c"])
+                .stderr(Stdio::null())
+                .output()
+                .unwrap();
+            if String::from_utf8_lossy(&check.stdout).trim() == "running" {
+                break true;
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        };
+        if up {
+            return (name, server);
+        }
+        let _ = server.kill();
+        let exit = server.wait();
+        logs += &format!(
+            "try {attempt} ({exit:?}):\n{}{}\n",
+            std::fs::read_to_string(&log).unwrap_or_default(),
+            std::fs::read_to_string(log.with_extension("err")).unwrap_or_default()
+        );
+    }
+    panic!("the test's JACK server did not start in three tries:\n{logs}");
 }
