@@ -3,7 +3,8 @@
 //! width 64, and the head) and on the embedded default model. `assets/speech/hello.wav` is fed
 //! at its real-time pace, as a microphone would deliver it, with adaptation on (as `facecast
 //! stream` runs). Run with `cargo xtask bench stream` (or `cargo bench -p facecast-runtime
-//! --bench stream`); `--quick` runs the first 4 s of the clip only.
+//! --bench stream`); `--quick` runs the first 4 s of the clip only,
+//! `--rows TEXT` only the models whose name contains TEXT.
 //!
 //! The official-size models are written to a temporary folder and go through `convert` and the
 //! bundle loader, the same path a user's downloaded checkpoint takes.
@@ -107,7 +108,13 @@ fn sink_socket() -> String {
     addr
 }
 
-fn stream(bundle: &Path, preset: Preset, profile: Profile, crossfade: bool, audio: &[f32]) -> Row {
+fn stream(
+    bundle: &Path,
+    preset: Preset,
+    profile: Profile,
+    (crossfade, bf16): (bool, bool),
+    audio: &[f32],
+) -> Row {
     let b = Bundle::read(bundle).unwrap();
     let steps = preset.steps();
     let opts = SynthOptions {
@@ -119,7 +126,10 @@ fn stream(bundle: &Path, preset: Preset, profile: Profile, crossfade: bool, audi
         identity: b.identity,
         head: true,
     };
-    let synth = Holistic::load(bundle, opts).unwrap();
+    let mut synth = Holistic::load(bundle, opts).unwrap();
+    if bf16 {
+        assert!(synth.use_bf16_encoder(), "bf16 rows need AMX-BF16");
+    }
     let model = StreamingSynth::new(synth, FeatureOptions::default()).unwrap();
     let plan = WindowPlan::from_preset(preset, model.frame_multiple()).unwrap();
     let layout = model.layout();
@@ -197,12 +207,47 @@ fn main() {
         "frames",
         "cnn/enc/motion"
     );
-    // The last rows are the baseline of the seam figures: the same runs without the cross-fade.
-    let runs = [
-        ("official size (random)", &official, Profile::Flame, true),
-        ("embedded default", &default, Profile::Arkit, true),
-        ("default, no crossfade", &default, Profile::Arkit, false),
-    ];
+    // `--precision bf16` rows where the CPU has AMX (after their f32 baseline); the last rows are
+    // the baseline of the seam figures: the same runs without the cross-fade.
+    let amx = facecast_runtime::kernels::amx::available();
+    let mut runs = vec![(
+        "official size (random)",
+        &official,
+        Profile::Flame,
+        (true, false),
+    )];
+    if amx {
+        runs.push((
+            "official, bf16 encoder",
+            &official,
+            Profile::Flame,
+            (true, true),
+        ));
+    }
+    runs.push(("embedded default", &default, Profile::Arkit, (true, false)));
+    if amx {
+        runs.push((
+            "default, bf16 encoder",
+            &default,
+            Profile::Arkit,
+            (true, true),
+        ));
+    }
+    runs.push((
+        "default, no crossfade",
+        &default,
+        Profile::Arkit,
+        (false, false),
+    ));
+    if !amx {
+        println!("(no AMX-BF16 on this CPU: the bf16 encoder rows are not run)");
+    }
+    // `--rows TEXT`: only the rows whose model name contains TEXT.
+    let args: Vec<String> = std::env::args().collect();
+    if let Some(i) = args.iter().position(|a| a == "--rows") {
+        let want = args.get(i + 1).cloned().unwrap_or_default();
+        runs.retain(|r| r.0.contains(want.as_str()));
+    }
     for (name, bundle, profile, crossfade) in runs {
         for preset in Preset::ALL {
             let r = stream(bundle, preset, profile, crossfade, &audio);

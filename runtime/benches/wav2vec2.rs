@@ -129,7 +129,7 @@ fn main() {
     facecast_runtime::kernels::packed::set_packing_enabled(false);
     let unpacked = Wav2Vec2Model::load(vb.clone(), &cfg).expect("model");
     facecast_runtime::kernels::packed::set_packing_enabled(true);
-    let model = Wav2Vec2Model::load(vb, &cfg).expect("model");
+    let model = Wav2Vec2Model::load(vb.clone(), &cfg).expect("model");
     println!(
         "wav2vec2-base, random weights, f32, {} rayon threads, backend: {}",
         candle_core::utils::get_num_threads(),
@@ -163,6 +163,35 @@ fn main() {
             "packed linears (AVX-512 when the CPU has it) + gemm crate"
         },
     );
+
+    // The opt-in bfloat16 path (AMX tiles), same weights, and how far its output moves.
+    let mut bf16 = Wav2Vec2Model::load(vb, &cfg).expect("model");
+    if bf16.use_bf16() {
+        offline_table(&bf16, &cfg, "bf16 on AMX tiles (--precision bf16)");
+        let x = Tensor::from_vec(signal(16000), (1, 16000), &Device::Cpu).expect("audio");
+        let a = model.forward(&x).expect("f32").last_hidden_state;
+        let b = bf16.forward(&x).expect("bf16").last_hidden_state;
+        let diff = (&a - &b).expect("diff").abs().expect("abs");
+        let max = diff
+            .flatten_all()
+            .and_then(|d| d.max(0))
+            .and_then(|m| m.to_scalar::<f32>());
+        let rms = |t: &Tensor| {
+            t.sqr()
+                .and_then(|s| s.mean_all())
+                .and_then(|m| m.to_scalar::<f32>())
+                .map(f32::sqrt)
+        };
+        println!(
+            "bf16 vs f32, last_hidden_state on 1 s: max abs {:.3e}, rms difference {:.3e}, rms value {:.3e}",
+            max.expect("max"),
+            rms(&(&a - &b).expect("diff")).expect("rms"),
+            rms(&a).expect("rms")
+        );
+    } else {
+        println!("\n(bf16 on AMX tiles: not available on this CPU)");
+    }
+    drop(bf16);
 
     println!("\n## stages of one 1 s forward (median over 5 runs, ms)");
     let audio = signal(16000);

@@ -36,9 +36,9 @@ fn main() {
         }
     );
     println!(
-        "| shape (m×k · (n×k)ᵀ) | sgemm ms | GFLOP/s | packed linear ms | GFLOP/s | candle matmul ms | GFLOP/s |"
+        "| shape (m×k · (n×k)ᵀ) | sgemm ms | GFLOP/s | packed linear ms | GFLOP/s | bf16 AMX ms | GFLOP/s | candle matmul ms | GFLOP/s |"
     );
-    println!("|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|");
     for (m, k, n) in [
         (49, 768, 3072),
         (49, 3072, 768),
@@ -64,6 +64,13 @@ fn main() {
         });
         let lin = PackedLinear::new(w.clone(), vec![0.0; n], k, n);
         let packed = time_ms(21, || lin.forward_into(&a, m, &mut c));
+        // The opt-in bfloat16 path on AMX tiles (NaN where the CPU has no AMX).
+        let mut lin16 = PackedLinear::new(w.clone(), vec![0.0; n], k, n);
+        let bf16 = if lin16.use_bf16() {
+            time_ms(21, || lin16.forward_into(&a, m, &mut c))
+        } else {
+            f64::NAN
+        };
         let ta = Tensor::from_vec(a.clone(), (m, k), &Device::Cpu).unwrap();
         let tw = Tensor::from_vec(w.clone(), (n, k), &Device::Cpu).unwrap();
         let cand = time_ms(21, || {
@@ -71,9 +78,10 @@ fn main() {
         });
         let fl = 2.0 * (m * n * k) as f64 / 1e9;
         println!(
-            "| {m}×{k} · ({n}×{k})ᵀ | {ours:.2} | {:.0} | {packed:.2} | {:.0} | {cand:.2} | {:.0} |",
+            "| {m}×{k} · ({n}×{k})ᵀ | {ours:.2} | {:.0} | {packed:.2} | {:.0} | {bf16:.2} | {:.0} | {cand:.2} | {:.0} |",
             fl / ours * 1e3,
             fl / packed * 1e3,
+            fl / bf16 * 1e3,
             fl / cand * 1e3
         );
     }

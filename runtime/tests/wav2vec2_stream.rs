@@ -396,3 +396,50 @@ fn window_edge_error_report() {
         println!();
     }
 }
+
+/// The opt-in bfloat16 encoder (AMX tiles) on a base-size model and real speech: CNN features
+/// and every hidden state within 3 % (relative RMS) of f32, and the error does not grow through
+/// the twelve layers.
+#[test]
+fn bf16_encoder_stays_close_to_f32() {
+    let f32_model = base_model(11);
+    let mut bf16_model = base_model(11);
+    if !bf16_model.use_bf16() {
+        eprintln!("AMX-BF16 not available on this CPU: bf16 encoder not exercised");
+        return;
+    }
+    let audio = espeak("Bilabial closures: bob, pam, mop.", "bf16");
+    let x = Tensor::from_vec(audio.clone(), (1, audio.len()), &Device::Cpu).unwrap();
+    let a = f32_model.forward(&x).unwrap();
+    let b = bf16_model.forward(&x).unwrap();
+    let rms = |t: &Tensor| {
+        t.sqr()
+            .unwrap()
+            .mean_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+            .sqrt()
+    };
+    let mut report = vec![];
+    for (i, (ha, hb)) in a.hidden_states.iter().zip(&b.hidden_states).enumerate() {
+        let rel = rms(&(ha - hb).unwrap()) / rms(ha);
+        report.push(format!("{i}: {rel:.2e}"));
+        assert!(rel < 3e-2, "hidden state {i}: relative RMS error {rel:.2e}");
+        assert!(rel > 0.0, "hidden state {i} unchanged: bf16 not in use");
+    }
+    let rel_of = |x: &Tensor, y: &Tensor| rms(&(x - y).unwrap()) / rms(x);
+    let first = rel_of(&a.hidden_states[0], &b.hidden_states[0]);
+    let last = rel_of(&a.last_hidden_state, &b.last_hidden_state);
+    let cnn = rel_of(&a.extract_features, &b.extract_features);
+    eprintln!(
+        "bf16 vs f32 relative RMS: CNN {cnn:.2e}; per hidden state {}; last {last:.2e}",
+        report.join(", ")
+    );
+    assert!(cnn < 3e-2, "CNN features: {cnn:.2e}");
+    // Post-LN layers renormalise: twelve layers must not multiply the first one's error.
+    assert!(
+        last < 2.0 * first,
+        "error grew through the layers: {first:.2e} → {last:.2e}"
+    );
+}

@@ -32,6 +32,18 @@ pub struct ModelArgs {
     /// Leave the head still (no head model).
     #[arg(long)]
     pub no_head: bool,
+    /// Arithmetic of the audio encoder: `f32` (exact), or `bf16`: weights and activations
+    /// rounded to bfloat16 and multiplied on Intel AMX tiles (sums in f32), about 2× faster on
+    /// base-size encoders, features within about 1 % RMS. Needs a CPU with AMX-BF16 (Sapphire
+    /// Rapids or later); elsewhere it warns and stays f32.
+    #[arg(long, value_enum, default_value_t = Precision::F32)]
+    pub precision: Precision,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Precision {
+    F32,
+    Bf16,
 }
 
 /// The default model shipped in the repository.
@@ -95,7 +107,15 @@ impl ModelArgs {
             identity: self.identity.unwrap_or(bundle.identity),
             head: !self.no_head,
         };
-        Holistic::load(&path, opts).with_context(|| format!("loading {}", path.display()))
+        let mut synth =
+            Holistic::load(&path, opts).with_context(|| format!("loading {}", path.display()))?;
+        if self.precision == Precision::Bf16 && !synth.use_bf16_encoder() {
+            eprintln!(
+                "warning: --precision bf16 needs AMX-BF16, which this CPU or OS does not offer; \
+                 the audio encoder runs in f32"
+            );
+        }
+        Ok(synth)
     }
 }
 

@@ -6,9 +6,10 @@ use std::collections::VecDeque;
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
-use rand::{Rng, SeedableRng};
+use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
@@ -37,12 +38,31 @@ impl GaussianNoise {
     }
 }
 
+/// Values per independently seeded ChaCha stream in [`GaussianNoise`].
+const NORMAL_CHUNK: usize = 16_384;
+
 impl NoiseSource for GaussianNoise {
+    /// The official-size face draws 16 × 15069 normals per step, a tenth of a streaming
+    /// window's time when drawn in sequence. Each call takes one seed from the source's own
+    /// stream, and each chunk of [`NORMAL_CHUNK`] values is its own ChaCha stream of that seed,
+    /// so the chunks fill in parallel and the values do not depend on the thread count.
     fn sample(&mut self, shape: &[usize], dev: &Device) -> Result<Tensor> {
         let n: usize = shape.iter().product();
-        let v = (0..n)
-            .map(|_| self.rng.sample::<f32, _>(StandardNormal) * self.std)
-            .collect();
+        let call_seed = self.rng.next_u64();
+        let std = self.std;
+        let mut v = vec![0f32; n];
+        let fill = |(i, chunk): (usize, &mut [f32])| {
+            let mut r = ChaCha8Rng::seed_from_u64(call_seed);
+            r.set_stream(i as u64);
+            for x in chunk {
+                *x = r.sample::<f32, _>(StandardNormal) * std;
+            }
+        };
+        if n > NORMAL_CHUNK {
+            v.par_chunks_mut(NORMAL_CHUNK).enumerate().for_each(fill);
+        } else {
+            v.chunks_mut(NORMAL_CHUNK).enumerate().for_each(fill);
+        }
         tensor(v, shape, dev)
     }
 }

@@ -7,6 +7,7 @@
 //! is built for the x86-64 baseline (SSE2) and must stay portable.
 
 pub mod act;
+pub mod amx;
 pub mod gemm;
 pub mod norm;
 pub mod packed;

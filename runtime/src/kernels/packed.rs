@@ -13,6 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use rayon::prelude::*;
 
+use super::amx::{self, Bf16Weights};
 use super::gemm::{sgemm, MatMut, MatRef};
 use super::norm::add_bias_rows;
 
@@ -27,6 +28,8 @@ enum Weights {
     Plain(Vec<f32>),
     /// `ceil(out / 32)` panels of `[in, 32]`, the last one zero-padded.
     Panels(Vec<f32>),
+    /// Rounded to bfloat16 for AMX tiles (opt-in: [`PackedLinear::use_bf16`]).
+    Bf16(Bf16Weights),
 }
 
 pub struct PackedLinear {
@@ -58,6 +61,27 @@ impl PackedLinear {
 
     pub fn out(&self) -> usize {
         self.out
+    }
+
+    /// Rounds the weight to bfloat16 and runs this linear on AMX tiles from now on (x rounded too,
+    /// sums in f32), where the CPU and OS allow it; returns whether it did. One way: the f32
+    /// weight is not kept.
+    pub fn use_bf16(&mut self) -> bool {
+        if !amx::available() {
+            return false;
+        }
+        let w = match &self.w {
+            Weights::Plain(w) => w.clone(),
+            Weights::Panels(p) => unpack(p, self.inp, self.out),
+            Weights::Bf16(_) => return true,
+        };
+        self.w = Weights::Bf16(Bf16Weights::pack(&w, self.inp, self.out));
+        true
+    }
+
+    /// Whether the weight is held in bfloat16.
+    pub fn is_bf16(&self) -> bool {
+        matches!(self.w, Weights::Bf16(_))
     }
 
     /// `x`: `[t, inp]` → `[t, out]`.
@@ -96,6 +120,7 @@ impl PackedLinear {
                 );
                 add_bias_rows(&mut y[..t * self.out], &self.b);
             }
+            Weights::Bf16(w) => w.forward_strided(x, t, ldx, &self.b, y),
             Weights::Panels(p) => {
                 #[cfg(target_arch = "x86_64")]
                 self.forward_panels(p, x, t, ldx, y);
@@ -202,6 +227,18 @@ fn pack(w: &[f32], inp: usize, out: usize) -> Vec<f32> {
         }
     }
     p
+}
+
+/// Panels back to `[out, inp]`.
+fn unpack(p: &[f32], inp: usize, out: usize) -> Vec<f32> {
+    let mut w = vec![0f32; inp * out];
+    for o in 0..out {
+        let base = (o / PANEL) * inp * PANEL + o % PANEL;
+        for k in 0..inp {
+            w[o * inp + k] = p[base + k * PANEL];
+        }
+    }
+    w
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -369,6 +406,34 @@ mod tests {
                 .fold(0.0, f64::max);
             assert!(worst2 < 1e-5 * (inp as f64).sqrt(), "plain: {worst2:e}");
         }
+    }
+
+    #[test]
+    fn bf16_weights_stay_within_bfloat16_rounding_of_f32() {
+        let (t, inp, out) = (46, 768, 100);
+        let x = lcg(t * inp, 21);
+        let w = lcg(inp * out, 22);
+        let b = lcg(out, 23);
+        let want = reference(&x, &w, &b, t, inp, out);
+        let mut l = PackedLinear::new(w, b, inp, out);
+        if !l.use_bf16() {
+            eprintln!("AMX-BF16 not available on this CPU: bf16 path not exercised");
+            return;
+        }
+        assert!(l.is_bf16());
+        let got = l.forward(&x, t);
+        // Each of the 768 products carries up to 2·2⁻⁹ relative error, with random signs.
+        let rms = (want.iter().map(|v| v * v).sum::<f64>() / want.len() as f64).sqrt();
+        let worst = got
+            .iter()
+            .zip(&want)
+            .map(|(&g, &r)| (g as f64 - r).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            worst < 2e-2 * rms,
+            "max error {worst:e} against rms {rms:e}"
+        );
+        assert!(worst > 0.0, "bfloat16 rounding should show");
     }
 
     #[test]

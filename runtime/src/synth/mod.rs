@@ -236,6 +236,12 @@ impl Holistic {
         &self.face.w2v
     }
 
+    /// The audio encoder in bfloat16 on AMX tiles ([`Wav2Vec2Model::use_bf16`]); false where the
+    /// CPU or OS has no AMX (the encoder stays f32).
+    pub fn use_bf16_encoder(&mut self) -> bool {
+        self.face.w2v.use_bf16()
+    }
+
     /// Channels of the denoisers' audio features.
     pub fn feature_dim(&self) -> usize {
         self.face.unet.config().ch

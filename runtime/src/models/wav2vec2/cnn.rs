@@ -37,6 +37,10 @@ pub(crate) struct FeatureEncoder {
 }
 
 impl ConvLayer {
+    pub fn use_bf16(&mut self) -> bool {
+        self.lin.use_bf16()
+    }
+
     /// Time-major conv, no padding: `x` is `[t_in, cin]`, returns `[t_out, cout]`.
     pub fn conv(&self, x: &[f32]) -> Vec<f32> {
         let t_in = x.len() / self.cin;

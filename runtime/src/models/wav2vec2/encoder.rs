@@ -3,6 +3,7 @@
 
 use super::{Linear, Loader, Norm, Wav2Vec2Config};
 use crate::kernels::act::Activation;
+use crate::kernels::amx::Bf16Weights;
 use crate::kernels::norm::{add_assign, add_bias_rows, layer_norm_rows, softmax_rows};
 use crate::kernels::packed::PackedLinear;
 use crate::kernels::{sgemm_serial, MatMut, MatRef};
@@ -58,6 +59,8 @@ fn packed(l: Linear) -> PackedLinear {
 struct PosConv {
     /// Per group `[Cg, k·Cg]` (taps outer, channels inner).
     w: Vec<Vec<f32>>,
+    /// The same in bfloat16 for AMX tiles, once [`Encoder::use_bf16`] ran (then `w` is empty).
+    w16: Vec<Bf16Weights>,
     b: Vec<f32>,
     k: usize,
     groups: usize,
@@ -121,6 +124,7 @@ impl PosConv {
         }
         Ok(Self {
             w: wg,
+            w16: Vec::new(),
             b,
             k,
             groups: g,
@@ -134,11 +138,9 @@ impl PosConv {
         let tp = t + 2 * pad;
         // One group per task: each multiply is small (M = T, N = C/G), so threading
         // inside it does not pay, threading across groups does.
-        let per_group: Vec<Vec<f32>> = self
-            .w
-            .par_iter()
-            .enumerate()
-            .map(|(gi, w)| {
+        let per_group: Vec<Vec<f32>> = (0..self.groups)
+            .into_par_iter()
+            .map(|gi| {
                 // Group-major padded copy: the im2col rows are then overlapping spans.
                 let mut hg = vec![0f32; tp * cg];
                 for r in 0..t {
@@ -146,9 +148,13 @@ impl PosConv {
                         .copy_from_slice(&h[r * c + gi * cg..r * c + (gi + 1) * cg]);
                 }
                 let mut o = vec![0f32; t * cg];
-                let a = MatRef::strided(&hg, 0, t, self.k * cg, cg, 1);
-                let b = MatRef::new(w, cg, self.k * cg).t();
-                sgemm_serial(a, b, MatMut::new(&mut o, t, cg), false);
+                if let Some(w16) = self.w16.get(gi) {
+                    w16.forward_strided_serial(&hg, t, cg, &vec![0.0; cg], &mut o);
+                } else {
+                    let a = MatRef::strided(&hg, 0, t, self.k * cg, cg, 1);
+                    let b = MatRef::new(&self.w[gi], cg, self.k * cg).t();
+                    sgemm_serial(a, b, MatMut::new(&mut o, t, cg), false);
+                }
                 o
             })
             .collect();
@@ -249,6 +255,27 @@ impl Encoder {
             act,
             eps: cfg.layer_norm_eps as f32,
         })
+    }
+
+    /// Every linear to bfloat16 on AMX tiles (see [`PackedLinear::use_bf16`]).
+    pub fn use_bf16(&mut self) {
+        if !crate::kernels::amx::available() {
+            return;
+        }
+        let (cg, k) = (self.hidden / self.pos.groups, self.pos.k);
+        self.pos.w16 = self
+            .pos
+            .w
+            .iter()
+            .map(|w| Bf16Weights::pack(w, k * cg, cg))
+            .collect();
+        self.pos.w.clear();
+        self.proj.use_bf16();
+        for l in &mut self.layers {
+            for lin in [&mut l.qkv, &mut l.out, &mut l.ff1, &mut l.ff2] {
+                lin.use_bf16();
+            }
+        }
     }
 
     /// Projection + encoder on `t` CNN frames `[t, conv_dim[-1]]`.

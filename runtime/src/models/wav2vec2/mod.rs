@@ -423,6 +423,22 @@ impl Wav2Vec2Model {
         Self::load(vb, cfg)
     }
 
+    /// Runs every linear and CNN convolution on AMX tiles in bfloat16 (sums in f32) from now on,
+    /// where the CPU and OS allow it; returns whether it did (false: nothing changed). About
+    /// 2⁻⁹ relative error per operand instead of f32's exactness; opt-in (`--precision bf16`).
+    pub fn use_bf16(&mut self) -> bool {
+        if !crate::kernels::amx::available() {
+            return false;
+        }
+        // The first conv stays f32: it reads the raw waveform (bfloat16 would be an 8-bit
+        // quantiser on the audio) and is a small share of the cost (in = 10 taps).
+        for l in self.cnn.layers.iter_mut().skip(1) {
+            l.use_bf16();
+        }
+        self.enc.use_bf16();
+        true
+    }
+
     pub fn config(&self) -> &Wav2Vec2Config {
         &self.cfg
     }
