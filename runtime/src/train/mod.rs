@@ -1,6 +1,7 @@
 //! Training: differentiable model forwards, objectives and loops (candle autograd, AdamW).
 
 pub mod checkpoint;
+pub mod conv_ops;
 pub mod dataset;
 pub mod diffusion_train;
 pub mod encoder;

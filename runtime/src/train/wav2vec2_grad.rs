@@ -7,9 +7,11 @@
 //! as its two parameters (`parametrizations.weight.original0/1`, i.e. g and v) because
 //! training updates those, not the materialised weight.
 //!
-//! Convolutions run time-major as one matrix multiply over gathered taps (like the inference
-//! kernels): candle's CPU conv1d backward goes through a naive transposed conv, which would
-//! dominate a training step.
+//! Convolutions run time-major (like the inference kernels): candle's CPU conv1d backward
+//! goes through a naive transposed conv. The CNN layers and the positional conv use the
+//! hand-written forward/backward ops of [`super::conv_ops`]; the same layers built from
+//! elementary candle ops are kept ([`Wav2Vec2Grad::with_elementary_ops`]) as the reference
+//! the tests hold the fast ops to.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
@@ -19,6 +21,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
+use super::conv_ops;
 use crate::models::wav2vec2::{FeatExtractNorm, Wav2Vec2Config};
 use crate::{Error, Result};
 
@@ -45,6 +48,8 @@ pub struct GradOutput {
 pub struct Wav2Vec2Grad {
     cfg: Wav2Vec2Config,
     vars: BTreeMap<String, Var>,
+    /// Build the convolutions from elementary candle ops (slow; the tests' reference).
+    elementary: bool,
 }
 
 /// Shapes of every parameter, by HF key (no prefix).
@@ -172,6 +177,7 @@ impl Wav2Vec2Grad {
         Ok(Self {
             cfg: cfg.clone(),
             vars,
+            elementary: false,
         })
     }
 
@@ -223,7 +229,17 @@ impl Wav2Vec2Grad {
         Ok(Self {
             cfg: cfg.clone(),
             vars,
+            elementary: false,
         })
+    }
+
+    /// With `on`, the CNN and the positional conv are built from elementary candle ops and
+    /// differentiated by candle's own backward instead of the fused ops of
+    /// [`super::conv_ops`]: the same mathematics, several times slower; kept as the
+    /// reference the fused ops are tested against.
+    pub fn with_elementary_ops(mut self, on: bool) -> Self {
+        self.elementary = on;
+        self
     }
 
     pub fn config(&self) -> &Wav2Vec2Config {
@@ -326,7 +342,36 @@ impl Wav2Vec2Grad {
                 "audio has {n} samples; the CNN needs at least {rf} (one frame)"
             )));
         }
-        let mut x = audio.reshape((b, n, 1))?;
+        if self.elementary {
+            return self.cnn_elementary(audio.reshape((b, n, 1))?);
+        }
+        let names: Vec<String> = (0..self.cfg.conv_stride.len())
+            .map(|i| format!("feature_extractor.conv_layers.{i}"))
+            .collect();
+        let mut layers = Vec::with_capacity(names.len());
+        for (i, (p, &stride)) in names.iter().zip(&self.cfg.conv_stride).enumerate() {
+            layers.push(conv_ops::ConvLayer {
+                weight: self.var(&format!("{p}.conv.weight"))?,
+                stride,
+                bias: match self.cfg.conv_bias {
+                    true => Some(self.var(&format!("{p}.conv.bias"))?),
+                    false => None,
+                },
+                // GroupNorm(C, C) on the first layer, torch's eps 1e-5.
+                norm: match i {
+                    0 => Some((
+                        self.var(&format!("{p}.layer_norm.weight"))?,
+                        self.var(&format!("{p}.layer_norm.bias"))?,
+                    )),
+                    _ => None,
+                },
+            });
+        }
+        Ok(conv_ops::feature_encoder(audio, &layers, 1e-5)?)
+    }
+
+    /// [`Self::cnn`] from elementary candle ops on `[B, N, 1]`.
+    fn cnn_elementary(&self, mut x: Tensor) -> Result<Tensor> {
         for (i, &s) in self.cfg.conv_stride.iter().enumerate() {
             let p = format!("feature_extractor.conv_layers.{i}");
             x = Self::conv_time_major(&x, self.var(&format!("{p}.conv.weight"))?, s)?;
@@ -361,6 +406,11 @@ impl Wav2Vec2Grad {
         let v = self.var(POS_V)?;
         let norm = v.sqr()?.sum_keepdim(0)?.sum_keepdim(1)?.sqrt()?;
         let w = v.broadcast_mul(&gv.broadcast_div(&norm)?)?; // [C, Cg, k]
+        let bias = self.var("encoder.pos_conv_embed.conv.bias")?;
+        if !self.elementary {
+            let o = conv_ops::grouped_same_conv(h, &w, g)?;
+            return Ok(o.broadcast_add(bias)?.gelu_erf()?);
+        }
         let pad = k / 2;
         let hp = h.pad_with_zeros(1, pad, pad)?;
         let taps: Vec<Tensor> = (0..k)
@@ -380,7 +430,6 @@ impl Wav2Vec2Grad {
             .reshape((g, k * cg, cg))?;
         let o = u.broadcast_matmul(&wm.unsqueeze(0)?)?; // [B, G, T, Cg]
         let o = o.permute((0, 2, 1, 3))?.reshape((b, t, c))?;
-        let bias = self.var("encoder.pos_conv_embed.conv.bias")?;
         Ok(o.broadcast_add(bias)?.gelu_erf()?)
     }
 
