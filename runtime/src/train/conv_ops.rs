@@ -20,27 +20,27 @@ use crate::kernels::act::erf_f32;
 use crate::kernels::gemm::{sgemm_serial, MatMut, MatRef};
 use crate::kernels::tensor::Values;
 
-type CResult<T> = candle_core::Result<T>;
+pub(super) type CResult<T> = candle_core::Result<T>;
 
 /// Elements per parallel work unit of the element-wise passes.
-const CHUNK: usize = 16 * 1024;
+pub(super) const CHUNK: usize = 16 * 1024;
 
-fn op_err(msg: impl std::fmt::Display) -> candle_core::Error {
+pub(super) fn op_err(msg: impl std::fmt::Display) -> candle_core::Error {
     candle_core::Error::Msg(msg.to_string())
 }
 
-fn storage_slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> CResult<&'a [f32]> {
+pub(super) fn storage_slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> CResult<&'a [f32]> {
     let d = s.as_slice::<f32>()?;
     l.contiguous_offsets()
         .map(|(a, b)| &d[a..b])
         .ok_or_else(|| op_err(format!("{what}: expected a contiguous tensor")))
 }
 
-fn values(t: &Tensor) -> CResult<Values<'_, f32>> {
+pub(super) fn values(t: &Tensor) -> CResult<Values<'_, f32>> {
     Values::of(t).map_err(op_err)
 }
 
-fn slice<'a>(v: &'a Values<'_, f32>) -> CResult<&'a [f32]> {
+pub(super) fn slice<'a>(v: &'a Values<'_, f32>) -> CResult<&'a [f32]> {
     v.as_slice().map_err(op_err)
 }
 
@@ -55,7 +55,7 @@ fn gelu_and_grad(z: f32) -> (f32, f32) {
 }
 
 /// GELU in place, its derivative into `d`.
-fn gelu_in_place(y: &mut [f32], d: &mut [f32]) {
+pub(super) fn gelu_in_place(y: &mut [f32], d: &mut [f32]) {
     y.par_chunks_mut(CHUNK)
         .zip(d.par_chunks_mut(CHUNK))
         .for_each(|(y, d)| {
@@ -68,7 +68,7 @@ fn gelu_in_place(y: &mut [f32], d: &mut [f32]) {
 }
 
 /// Sums equal-length partial results in order (deterministic whatever the thread count).
-fn sum_parts(parts: Vec<Vec<f32>>) -> Vec<f32> {
+pub(super) fn sum_parts(parts: Vec<Vec<f32>>) -> Vec<f32> {
     let mut it = parts.into_iter();
     let mut acc = it.next().unwrap_or_default();
     for p in it {
@@ -508,7 +508,7 @@ impl CustomOp2 for FeatureEncoderOp {
 }
 
 /// `a ⊙= b`.
-fn mul_assign(a: &mut [f32], b: &[f32]) {
+pub(super) fn mul_assign(a: &mut [f32], b: &[f32]) {
     a.par_chunks_mut(CHUNK)
         .zip(b.par_chunks(CHUNK))
         .for_each(|(a, b)| {

@@ -2,6 +2,7 @@
 
 pub mod checkpoint;
 pub mod conv_ops;
+pub mod dense_ops;
 pub mod dataset;
 pub mod diffusion_train;
 pub mod encoder;

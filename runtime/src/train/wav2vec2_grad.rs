@@ -9,9 +9,9 @@
 //!
 //! Convolutions run time-major (like the inference kernels): candle's CPU conv1d backward
 //! goes through a naive transposed conv. The CNN layers and the positional conv use the
-//! hand-written forward/backward ops of [`super::conv_ops`]; the same layers built from
-//! elementary candle ops are kept ([`Wav2Vec2Grad::with_elementary_ops`]) as the reference
-//! the tests hold the fast ops to.
+//! hand-written forward/backward ops of [`super::conv_ops`], the linears and LayerNorms those
+//! of [`super::dense_ops`]; the same layers built from elementary candle ops are kept
+//! ([`Wav2Vec2Grad::with_elementary_ops`]) as the reference the tests hold the fast ops to.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
@@ -21,7 +21,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use super::conv_ops;
+use super::{conv_ops, dense_ops};
 use crate::models::wav2vec2::{FeatExtractNorm, Wav2Vec2Config};
 use crate::{Error, Result};
 
@@ -233,10 +233,10 @@ impl Wav2Vec2Grad {
         })
     }
 
-    /// With `on`, the CNN and the positional conv are built from elementary candle ops and
-    /// differentiated by candle's own backward instead of the fused ops of
-    /// [`super::conv_ops`]: the same mathematics, several times slower; kept as the
-    /// reference the fused ops are tested against.
+    /// With `on`, the CNN, the positional conv, the linears and the LayerNorms are built from
+    /// elementary candle ops and differentiated by candle's own backward instead of the
+    /// fused ops of [`super::conv_ops`] and [`super::dense_ops`]: the same mathematics,
+    /// several times slower; kept as the reference the fused ops are tested against.
     pub fn with_elementary_ops(mut self, on: bool) -> Self {
         self.elementary = on;
         self
@@ -290,15 +290,27 @@ impl Wav2Vec2Grad {
     }
 
     fn linear(&self, name: &str, x: &Tensor) -> Result<Tensor> {
-        let w = self.var(&format!("{name}.weight"))?;
-        let b = self.var(&format!("{name}.bias"))?;
-        Ok(x.broadcast_matmul(&w.t()?)?.broadcast_add(b)?)
+        self.linear_act(name, x, false)
     }
 
-    /// LayerNorm over the last dim, from elementary ops so it is differentiable.
+    /// Linear, then exact GELU when `gelu`.
+    fn linear_act(&self, name: &str, x: &Tensor, gelu: bool) -> Result<Tensor> {
+        let w = self.var(&format!("{name}.weight"))?;
+        let b = self.var(&format!("{name}.bias"))?;
+        if !self.elementary {
+            return Ok(dense_ops::linear(x, w, b, gelu)?);
+        }
+        let y = x.broadcast_matmul(&w.t()?)?.broadcast_add(b)?;
+        Ok(if gelu { y.gelu_erf()? } else { y })
+    }
+
+    /// LayerNorm over the last dim (the elementary path from candle ops).
     fn layer_norm(&self, name: &str, x: &Tensor, eps: f64) -> Result<Tensor> {
         let w = self.var(&format!("{name}.weight"))?;
         let b = self.var(&format!("{name}.bias"))?;
+        if !self.elementary {
+            return Ok(dense_ops::layer_norm(x, w, b, eps)?);
+        }
         let mean = x.mean_keepdim(D::Minus1)?;
         let xc = x.broadcast_sub(&mean)?;
         let var = xc.sqr()?.mean_keepdim(D::Minus1)?;
@@ -464,9 +476,7 @@ impl Wav2Vec2Grad {
             let p = format!("encoder.layers.{l}");
             let a = self.attention(&format!("{p}.attention"), &h)?;
             h = self.layer_norm(&format!("{p}.layer_norm"), &(h + a)?, eps)?;
-            let f = self
-                .linear(&format!("{p}.feed_forward.intermediate_dense"), &h)?
-                .gelu_erf()?;
+            let f = self.linear_act(&format!("{p}.feed_forward.intermediate_dense"), &h, true)?;
             let f = self.linear(&format!("{p}.feed_forward.output_dense"), &f)?;
             h = self.layer_norm(&format!("{p}.final_layer_norm"), &(h + f)?, eps)?;
             hidden_states.push(h.clone());
