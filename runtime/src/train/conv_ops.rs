@@ -18,6 +18,7 @@ use rayon::prelude::*;
 
 use crate::kernels::act::erf_f32;
 use crate::kernels::gemm::{sgemm_serial, MatMut, MatRef};
+use crate::kernels::packed::PackedLinear;
 use crate::kernels::tensor::Values;
 
 pub(super) type CResult<T> = candle_core::Result<T>;
@@ -157,17 +158,25 @@ fn from_taps_major(m: &[f32], d: &ConvDims) -> Vec<f32> {
     w
 }
 
-/// `y = x·W` per crop over the overlapping windows: `[B, T_out, Cout]`.
-fn conv_forward(x: &[f32], wm: &[f32], d: &ConvDims) -> Vec<f32> {
+/// `y = x·W` per crop over the overlapping windows: `[B, T_out, Cout]`, on the packed
+/// AVX-512 kernel (`w` in PyTorch layout `[Cout, Cin, k]`).
+fn conv_forward(x: &[f32], w: &[f32], d: &ConvDims) -> Vec<f32> {
+    let kc = d.k * d.cin;
+    // Rows of the packed weight are output channels over the window's (tap, channel) order.
+    let mut wt = vec![0f32; d.cout * kc];
+    for o in 0..d.cout {
+        for c in 0..d.cin {
+            for j in 0..d.k {
+                wt[o * kc + j * d.cin + c] = w[(o * d.cin + c) * d.k + j];
+            }
+        }
+    }
+    let lin = PackedLinear::new(wt, vec![0f32; d.cout], kc, d.cout);
     let rows = d.t_out * d.cout;
     let mut out = vec![0f32; d.b * rows];
     out.par_chunks_mut(rows).enumerate().for_each(|(b, ob)| {
-        sgemm_serial(
-            d.windows(x, b),
-            MatRef::new(wm, d.k * d.cin, d.cout),
-            MatMut::new(ob, d.t_out, d.cout),
-            false,
-        )
+        let xb = &x[b * d.t * d.cin..(b + 1) * d.t * d.cin];
+        lin.forward_strided(xb, d.t_out, d.stride * d.cin, ob)
     });
     out
 }
@@ -193,25 +202,30 @@ fn conv_backward_weight(x: &[f32], dz: &[f32], d: &ConvDims) -> Vec<f32> {
     sum_parts(parts)
 }
 
-/// `dX`: each tap adds `dZ·W_jᵀ` into the input rows it read (rows `t·stride + j`); input
-/// frames no window reached get zero.
+/// `dX`: the window gradients `dZ·Wmᵀ` (`[T_out, k·Cin]` per crop, on the packed kernel,
+/// `wm` tap-major `[k·Cin, Cout]`) added back onto the input rows each window covers, in
+/// window order; input frames no window reached get zero.
 fn conv_backward_input(dz: &[f32], wm: &[f32], d: &ConvDims) -> Vec<f32> {
+    let kc = d.k * d.cin;
+    let lin = PackedLinear::new(wm.to_vec(), vec![0f32; kc], d.cout, kc);
     let rows = d.t_out * d.cout;
     let mut dx = vec![0f32; d.b * d.t * d.cin];
     dx.par_chunks_mut(d.t * d.cin)
         .enumerate()
         .for_each(|(b, dxb)| {
-            for j in 0..d.k {
-                let wj = MatRef::strided(wm, j * d.cin * d.cout, d.cin, d.cout, d.cout, 1);
-                sgemm_serial(
-                    MatRef::strided(dz, b * rows, d.t_out, d.cout, d.cout, 1),
-                    wj.t(),
-                    MatMut::strided(dxb, j * d.cin, d.t_out, d.cin, d.stride * d.cin),
-                    // Tap 0 writes rather than adds: its first touch of the fresh pages is
-                    // then a write (reading them first maps the zero page, and the write
-                    // after it faults again, with a TLB flush on every core).
-                    j > 0,
-                );
+            let win = lin.forward(&dz[b * rows..(b + 1) * rows], d.t_out);
+            // The first `k − stride` rows of a window were covered by the windows before it;
+            // the rest are new and written, not added (a first touch that reads a fresh page
+            // maps the zero page and faults again on the write).
+            let overlap = d.k.saturating_sub(d.stride) * d.cin;
+            for (t, wr) in win.chunks_exact(kc).enumerate() {
+                let o = t * d.stride * d.cin;
+                let ov = if t == 0 { 0 } else { overlap };
+                let dst = &mut dxb[o..o + kc];
+                for (a, v) in dst[..ov].iter_mut().zip(&wr[..ov]) {
+                    *a += v;
+                }
+                dst[ov..].copy_from_slice(&wr[ov..]);
             }
         });
     dx
@@ -415,7 +429,7 @@ impl CustomOp2 for FeatureEncoderOp {
                 &Shape::from((l.cout, l.cin, l.k)),
                 l.stride,
             )?;
-            let mut z = conv_forward(&x, &taps_major(w, &d), &d);
+            let mut z = conv_forward(&x, w, &d);
             if let Some(o) = l.bias {
                 let bias = &p[o..o + l.cout];
                 z.par_chunks_mut(l.cout * 256).for_each(|zc| {

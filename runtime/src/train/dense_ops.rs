@@ -4,7 +4,8 @@
 //! Why: from elementary candle ops a LayerNorm is 8 ops forward and about 20 backward, and
 //! a linear's bias gradient is a reduction over the batch and time dims (candle's slow
 //! path); every op allocates, and candle zero-fills and adds each gradient it receives. Here
-//! each is one op: three matrix multiplies and one pass for a linear, two passes for a norm.
+//! each is one op: three matrix multiplies (the two with the weight on the packed AVX-512
+//! kernel) and one pass for a linear, two passes for a norm.
 //! Same mathematics as the elementary graph, which `Wav2Vec2Grad` keeps as the reference the
 //! tests compare gradients with.
 
@@ -14,6 +15,7 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 
 use super::conv_ops::{gelu_in_place, mul_assign, op_err, slice, storage_slice, values, CResult};
 use crate::kernels::gemm::{sgemm, MatMut, MatRef};
+use crate::kernels::packed::PackedLinear;
 
 /// `(rows, last dim)` of a tensor's shape viewed as `[rows, last]`.
 fn rows_cols(s: &Shape) -> CResult<(usize, usize)> {
@@ -69,16 +71,7 @@ impl CustomOp3 for Linear {
         let x = storage_slice(s1, l1, "linear input")?;
         let w = storage_slice(s2, l2, "linear weight")?;
         let b = storage_slice(s3, l3, "linear bias")?;
-        let mut y = vec![0f32; n * out];
-        sgemm(
-            MatRef::new(x, n, inp),
-            MatRef::new(w, out, inp).t(),
-            MatMut::new(&mut y, n, out),
-            false,
-        );
-        for row in y.chunks_exact_mut(out) {
-            row.iter_mut().zip(b).for_each(|(v, bv)| *v += bv);
-        }
+        let mut y = PackedLinear::new(w.to_vec(), b.to_vec(), inp, out).forward(x, n);
         if self.gelu {
             let mut dg = vec![0f32; y.len()];
             gelu_in_place(&mut y, &mut dg);
@@ -119,13 +112,14 @@ impl CustomOp3 for Linear {
         let ws = slice(&wv)?;
         let dev = x.device();
         let dx = if x.track_op() {
-            let mut dx = vec![0f32; n * inp];
-            sgemm(
-                MatRef::new(&dz, n, out),
-                MatRef::new(ws, out, inp),
-                MatMut::new(&mut dx, n, inp),
-                false,
-            );
+            // dX = dZ·W: a linear whose weight is Wᵀ.
+            let mut wt = vec![0f32; inp * out];
+            for (o, row) in ws.chunks_exact(inp).enumerate() {
+                for (i, &v) in row.iter().enumerate() {
+                    wt[i * out + o] = v;
+                }
+            }
+            let dx = PackedLinear::new(wt, vec![0f32; inp], out, inp).forward(&dz, n);
             Some(Tensor::from_vec(dx, x.shape(), dev)?)
         } else {
             None
