@@ -153,6 +153,7 @@ fn torch_baseline() -> Option<serde_json::Value> {
 }
 
 fn main() {
+    facecast_runtime::kernels::pin_thread_count();
     // Leave the harness flags (`--bench`) alone; this binary has no options.
     println!(
         "facecast motion benchmark (candle CPU, {} threads)",

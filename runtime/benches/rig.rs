@@ -43,6 +43,7 @@ fn time_us(iters: usize, mut f: impl FnMut(usize)) -> f64 {
 }
 
 fn main() {
+    facecast_runtime::kernels::pin_thread_count();
     let model = Arc::new(rig_common::synthetic(7, N, 20, 100, 3e-3).model);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let frames: Vec<Vec<f32>> = (0..32)

@@ -176,6 +176,7 @@ fn ms(v: Option<f64>) -> String {
 }
 
 fn main() {
+    facecast_runtime::kernels::pin_thread_count();
     let quick = std::env::args().any(|a| a == "--quick");
     let mut audio = load_for_model(
         &root().join("assets/speech/hello.wav"),

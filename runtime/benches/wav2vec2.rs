@@ -118,6 +118,7 @@ fn offline_table(model: &Wav2Vec2Model, cfg: &Wav2Vec2Config, label: &str) -> f6
 }
 
 fn main() {
+    facecast_runtime::kernels::pin_thread_count();
     let cfg = Wav2Vec2Config::base();
     let vb = VarBuilder::from_tensors(
         random_checkpoint(&cfg, 7).expect("weights"),

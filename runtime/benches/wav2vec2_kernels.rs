@@ -27,6 +27,7 @@ fn time_ms(iters: usize, mut f: impl FnMut()) -> f64 {
 }
 
 fn main() {
+    facecast_runtime::kernels::pin_thread_count();
     println!(
         "backend: {}",
         if cfg!(feature = "openblas") {

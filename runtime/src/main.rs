@@ -43,6 +43,7 @@ enum Command {
 }
 
 fn main() -> anyhow::Result<()> {
+    facecast_runtime::kernels::pin_thread_count();
     match Cli::parse().command {
         Command::Render(a) => cli::render::run_render(a),
         Command::Edit(a) => cli::render::run_edit(a),

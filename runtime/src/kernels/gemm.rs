@@ -224,8 +224,10 @@ fn gemm_crate(a: MatRef<'_>, b: MatRef<'_>, c: MatMut<'_>, accumulate: bool, thr
     }
 }
 
+/// Asked once: candle re-counts cores on every call (see [`super::pin_thread_count`]).
 fn rayon_threads() -> usize {
-    candle_core::utils::get_num_threads()
+    static N: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *N.get_or_init(candle_core::utils::get_num_threads)
 }
 
 #[cfg(feature = "openblas")]

@@ -17,3 +17,18 @@ pub use gemm::{sgemm, sgemm_serial, MatMut, MatRef};
 
 #[cfg(feature = "openblas")]
 pub use gemm::set_blas_enabled;
+
+/// Fixes the thread count candle reads on every matmul and conv. Without `RAYON_NUM_THREADS`
+/// (and without `CANDLE_CPU_MASK`), candle 0.11 on Linux counts physical cores by re-reading
+/// `/proc/cpuinfo` on each call (`num_cpus::get_physical`): thousands of reads per second of
+/// streaming, about a tenth of the official-size model's time in `perf`. Setting the variable to
+/// the count candle would find removes the reads and changes nothing else.
+///
+/// Call first thing in `main`, before any other thread exists: changing the environment is not
+/// thread-safe (so a plugin inside a host never calls it).
+pub fn pin_thread_count() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        let n = candle_core::utils::get_num_threads();
+        std::env::set_var("RAYON_NUM_THREADS", n.to_string());
+    }
+}
