@@ -47,25 +47,69 @@ pub(super) fn slice<'a>(v: &'a Values<'_, f32>) -> CResult<&'a [f32]> {
 
 const FRAC_1_SQRT_2PI: f32 = 0.398_942_3;
 
+/// `eˣ` for `x ≤ 0` (inputs below −87 give ~1e-38), branch-free so loops vectorise: Cephes'
+/// `expf` (range reduction by ln 2 in two parts, degree-6 polynomial), within 2 ulp.
+#[inline(always)]
+fn exp_nonpositive(x: f32) -> f32 {
+    let x = x.clamp(-87.0, 0.0);
+    let n = (x * std::f32::consts::LOG2_E + 0.5).floor();
+    let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
+    let mut p = 1.987_569_1e-4 * r + 1.398_2e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 0.166_666_65;
+    p = p * r + 0.5;
+    let e = p * r * r + r + 1.0;
+    e * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
 /// Exact GELU `z·Φ(z)` and its derivative `Φ(z) + z·φ(z)`, sharing the erf.
 #[inline(always)]
 fn gelu_and_grad(z: f32) -> (f32, f32) {
     let cdf = 0.5 * (1.0 + erf_f32(z * std::f32::consts::FRAC_1_SQRT_2));
-    let pdf = FRAC_1_SQRT_2PI * (-0.5 * z * z).exp();
+    let pdf = FRAC_1_SQRT_2PI * exp_nonpositive(-0.5 * z * z);
     (z * cdf, cdf + z * pdf)
+}
+
+#[inline(always)]
+fn gelu_body(y: &mut [f32], d: &mut [f32]) {
+    for (v, dv) in y.iter_mut().zip(d.iter_mut()) {
+        let (g, dg) = gelu_and_grad(*v);
+        *v = g;
+        *dv = dg;
+    }
+}
+
+/// [`gelu_body`] compiled for the widest vectors this CPU has (the baseline build is SSE2).
+fn gelu_chunk(y: &mut [f32], d: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f")]
+        unsafe fn avx512(y: &mut [f32], d: &mut [f32]) {
+            gelu_body(y, d)
+        }
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn avx2(y: &mut [f32], d: &mut [f32]) {
+            gelu_body(y, d)
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the feature was detected on this CPU.
+            return unsafe { avx512(y, d) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the features were detected on this CPU.
+            return unsafe { avx2(y, d) };
+        }
+    }
+    gelu_body(y, d)
 }
 
 /// GELU in place, its derivative into `d`.
 pub(super) fn gelu_in_place(y: &mut [f32], d: &mut [f32]) {
     y.par_chunks_mut(CHUNK)
         .zip(d.par_chunks_mut(CHUNK))
-        .for_each(|(y, d)| {
-            for (v, dv) in y.iter_mut().zip(d.iter_mut()) {
-                let (g, dg) = gelu_and_grad(*v);
-                *v = g;
-                *dv = dg;
-            }
-        });
+        .for_each(|(y, d)| gelu_chunk(y, d));
 }
 
 /// Sums equal-length partial results in order (deterministic whatever the thread count).
