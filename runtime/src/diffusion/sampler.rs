@@ -477,27 +477,45 @@ impl Sampler {
             Some((m, v)) => Some((m.as_slice()?, v.as_slice()?)),
             None => None,
         };
-        let mut out = Vec::with_capacity(xt.len());
-        for (k, ((&a, &b), &z)) in x0.iter().zip(xt.iter()).zip(z.iter()).enumerate() {
-            let a = match known {
-                Some((m, v)) if m[k] != 0 => v[k],
-                _ => a,
-            };
-            let a = if clip { a.clamp(-1.0, 1.0) } else { a };
-            out.push(match step {
-                Step::Ancestral { c1, c2, std } => c1 * a + c2 * b + std * z,
-                Step::Ddim {
-                    recip,
-                    inv_recipm1,
-                    c_x0,
-                    c_eps,
-                    std,
-                } => {
+        // x0 with the known values written in and the clamp applied, then the step as one
+        // branch-free loop per method (they vectorise; a match per element did not).
+        let mut a: Vec<f32> = match known {
+            Some((m, v)) => x0
+                .iter()
+                .zip(m)
+                .zip(v)
+                .map(|((&a, &m), &v)| if m != 0 { v } else { a })
+                .collect(),
+            None => x0.to_vec(),
+        };
+        if clip {
+            for v in &mut a {
+                *v = v.clamp(-1.0, 1.0);
+            }
+        }
+        let out: Vec<f32> = match step {
+            Step::Ancestral { c1, c2, std } => a
+                .iter()
+                .zip(xt)
+                .zip(z)
+                .map(|((&a, &b), &z)| c1 * a + c2 * b + std * z)
+                .collect(),
+            Step::Ddim {
+                recip,
+                inv_recipm1,
+                c_x0,
+                c_eps,
+                std,
+            } => a
+                .iter()
+                .zip(xt)
+                .zip(z)
+                .map(|((&a, &b), &z)| {
                     let eps = (b * recip - a) * inv_recipm1;
                     (a * c_x0 + eps * c_eps) + z * std
-                }
-            });
-        }
+                })
+                .collect(),
+        };
         Ok(Tensor::from_vec(out, x_t.dims(), x_t.device())?)
     }
 
