@@ -60,7 +60,10 @@ fn exp_nonpositive(x: f32) -> f32 {
     p = p * r + 0.166_666_65;
     p = p * r + 0.5;
     let e = p * r * r + r + 1.0;
-    e * f32::from_bits(((n as i32 + 127) as u32) << 23)
+    // 2ⁿ from the bits of n + 127 (in [1, 127]) added to 2²³, whose low mantissa bits it
+    // then is: no float-to-int conversion, which would not vectorise (`as` saturates).
+    let biased = (n + 127.0 + 8_388_608.0).to_bits();
+    e * f32::from_bits(biased << 23)
 }
 
 /// Exact GELU `z·Φ(z)` and its derivative `Φ(z) + z·φ(z)`, sharing the erf.
