@@ -50,7 +50,7 @@ const FRAC_1_SQRT_2PI: f32 = 0.398_942_3;
 /// `eˣ` for `x ≤ 0` (inputs below −87 give ~1e-38), branch-free so loops vectorise: Cephes'
 /// `expf` (range reduction by ln 2 in two parts, degree-6 polynomial), within 2 ulp.
 #[inline(always)]
-fn exp_nonpositive(x: f32) -> f32 {
+pub(super) fn exp_nonpositive(x: f32) -> f32 {
     let x = x.clamp(-87.0, 0.0);
     let n = (x * std::f32::consts::LOG2_E + 0.5).floor();
     let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;

@@ -9,8 +9,8 @@
 //!
 //! Convolutions run time-major (like the inference kernels): candle's CPU conv1d backward
 //! goes through a naive transposed conv. The CNN layers and the positional conv use the
-//! hand-written forward/backward ops of [`super::conv_ops`], the linears and LayerNorms those
-//! of [`super::dense_ops`]; the same layers built from elementary candle ops are kept
+//! hand-written forward/backward ops of [`super::conv_ops`], the linears, LayerNorms and
+//! attention those of [`super::dense_ops`]; the same layers built from elementary candle ops are kept
 //! ([`Wav2Vec2Grad::with_elementary_ops`]) as the reference the tests hold the fast ops to.
 
 use std::collections::{BTreeMap, HashMap};
@@ -233,8 +233,8 @@ impl Wav2Vec2Grad {
         })
     }
 
-    /// With `on`, the CNN, the positional conv, the linears and the LayerNorms are built from
-    /// elementary candle ops and differentiated by candle's own backward instead of the
+    /// With `on`, the CNN, the positional conv, the linears, the LayerNorms and the attention
+    /// are built from elementary candle ops and differentiated by candle's own backward instead of the
     /// fused ops of [`super::conv_ops`] and [`super::dense_ops`]: the same mathematics,
     /// several times slower; kept as the reference the fused ops are tested against.
     pub fn with_elementary_ops(mut self, on: bool) -> Self {
@@ -449,6 +449,14 @@ impl Wav2Vec2Grad {
         let (b, t, c) = x.dims3()?;
         let heads = self.cfg.num_attention_heads;
         let hd = c / heads;
+        if !self.elementary {
+            // HF scales q after the projection.
+            let q = (self.linear(&format!("{p}.q_proj"), x)? * (hd as f64).powf(-0.5))?;
+            let k = self.linear(&format!("{p}.k_proj"), x)?;
+            let v = self.linear(&format!("{p}.v_proj"), x)?;
+            let ctx = dense_ops::attention_core(&q, &k, &v, heads)?;
+            return self.linear(&format!("{p}.out_proj"), &ctx);
+        }
         let split = |y: Tensor| -> Result<Tensor> {
             Ok(y.reshape((b, t, heads, hd))?
                 .transpose(1, 2)?
