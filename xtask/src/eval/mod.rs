@@ -77,6 +77,9 @@ pub struct EvalArgs {
     /// `facecast stream --no-crossfade`.
     #[arg(long)]
     pub stream_no_crossfade: bool,
+    /// `facecast stream --lookahead` (default: the preset's).
+    #[arg(long)]
+    pub stream_lookahead: Option<usize>,
     /// Also render offline at these steps (e.g. the preset's: 10 for balanced) so the report
     /// separates the streaming windows from the lower step count.
     #[arg(long)]
@@ -636,6 +639,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             "preset": a.stream_preset,
             "steps": a.stream_steps.clone().unwrap_or_else(|| "the preset's".into()),
             "crossfade": !a.stream_no_crossfade,
+            "lookahead": a.stream_lookahead.map_or_else(|| json!("the preset's"), |l| json!(l)),
             "frames": st.pred.len(),
             "jaw_open_pearson": {"streaming": st.jaw_pearson(), "offline": off.jaw_pearson(), "relative_difference": jaw, "within_10_percent": within(jaw)},
             "closure_recall": {"streaming": st.recall(), "offline": off.recall(), "relative_difference": rec, "within_10_percent": within(rec)},

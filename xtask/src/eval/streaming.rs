@@ -27,6 +27,9 @@ pub fn record(a: &EvalArgs, wav: &Path, out: &Path, id: &str) -> Result<()> {
     if a.stream_no_crossfade {
         cmd.arg("--no-crossfade");
     }
+    if let Some(l) = a.stream_lookahead {
+        cmd.arg("--lookahead").arg(l.to_string());
+    }
     if let Some(s) = &a.stream_steps {
         cmd.arg("--steps").arg(s);
     }
