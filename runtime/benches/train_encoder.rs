@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use facecast_runtime::train::encoder::{
-    small_config, video_frames, EncoderTrainer, OptimOptions, PHONEMES,
+    retain_freed_memory, small_config, video_frames, EncoderTrainer, OptimOptions, PHONEMES,
 };
 use facecast_runtime::train::wav2vec2_grad::Wav2Vec2Grad;
 use rand::{Rng, SeedableRng};
@@ -32,6 +32,8 @@ fn main() {
         .find_map(|a| a.parse().ok())
         .unwrap_or(5);
     let fused_only = std::env::args().any(|a| a == "fused");
+    // As `train::encoder::run` does, for both paths.
+    retain_freed_memory();
     let cfg = small_config();
     let n = cfg.total_stride() * (CROP_FRAMES - 1) + cfg.receptive_field();
     let f = video_frames(n, 30.0);

@@ -624,6 +624,19 @@ fn acc(
     Ok(c as f64 / t.max(1) as f64)
 }
 
+/// Tells glibc's allocator to serve large blocks from its heap and keep freed memory for
+/// reuse (process-wide). A training step allocates and frees ~100 MB of activations and
+/// gradients in blocks of up to 10 MB; by default each comes from a fresh `mmap` and
+/// costs a page fault per 4 KiB on first touch (about 7 % of a step's CPU time).
+pub fn retain_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator thresholds; any value is valid to pass.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
+}
+
 /// Trains, keeps the weights with the best validation accuracy in `out/model.safetensors`
 /// (with `config.json`), and measures them on every split. `log` receives progress lines.
 pub fn run(
@@ -642,6 +655,7 @@ pub fn run(
         path: out.into(),
         source,
     })?;
+    retain_freed_memory();
     let cfg_path = out.join("config.json");
     let cfg_text = serde_json::to_string_pretty(&hf_config_json(cfg))
         .map_err(|e| Error::Config(e.to_string()))?;

@@ -2,8 +2,8 @@
 
 pub mod checkpoint;
 pub mod conv_ops;
-pub mod dense_ops;
 pub mod dataset;
+pub mod dense_ops;
 pub mod diffusion_train;
 pub mod encoder;
 pub mod wav2vec2_grad;
