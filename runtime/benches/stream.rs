@@ -128,7 +128,7 @@ fn stream(
     };
     let mut synth = Holistic::load(bundle, opts).unwrap();
     if bf16 {
-        assert!(synth.use_bf16_encoder(), "bf16 rows need AMX-BF16");
+        assert!(synth.use_bf16(), "bf16 rows need AMX-BF16");
     }
     let model = StreamingSynth::new(synth, FeatureOptions::default()).unwrap();
     let plan = WindowPlan::from_preset(preset, model.frame_multiple()).unwrap();
@@ -219,7 +219,7 @@ fn main() {
     )];
     if amx {
         runs.push((
-            "official, bf16 encoder",
+            "official size, bf16",
             &official,
             Profile::Flame,
             (true, true),
@@ -227,12 +227,7 @@ fn main() {
     }
     runs.push(("embedded default", &default, Profile::Arkit, (true, false)));
     if amx {
-        runs.push((
-            "default, bf16 encoder",
-            &default,
-            Profile::Arkit,
-            (true, true),
-        ));
+        runs.push(("default, bf16", &default, Profile::Arkit, (true, true)));
     }
     runs.push((
         "default, no crossfade",

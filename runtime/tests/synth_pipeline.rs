@@ -245,3 +245,25 @@ fn streaming_keeps_context_frames_and_sends_every_frame() {
     let idx: Vec<u64> = rec.recording().frames().iter().map(|f| f.index()).collect();
     assert_eq!(idx, (0..66).collect::<Vec<_>>());
 }
+
+/// `--precision bf16`: the same seed renders nearly the same motion with the encoder and the
+/// face projections in bfloat16 (the sampler's noise is identical, so only rounding differs).
+#[test]
+fn bf16_render_stays_close_to_f32() {
+    let audio = wav_raw();
+    let f32_synth = Holistic::load(&bundle(&tmp("bf16a"), true), opts(5)).unwrap();
+    let mut bf16_synth = Holistic::load(&bundle(&tmp("bf16b"), true), opts(5)).unwrap();
+    if !bf16_synth.use_bf16() {
+        eprintln!("AMX-BF16 not available on this CPU: bf16 render not exercised");
+        return;
+    }
+    let a = render(&f32_synth, &audio, None, RenderOptions::default(), None).unwrap();
+    let b = render(&bf16_synth, &audio, None, RenderOptions::default(), None).unwrap();
+    assert_eq!(a.len(), b.len());
+    let rms = |v: &[f32]| (v.iter().map(|x| (x * x) as f64).sum::<f64>() / v.len() as f64).sqrt();
+    let diff: Vec<f32> = a.iter().zip(&b).map(|(x, y)| x - y).collect();
+    let rel = rms(&diff) / rms(&a);
+    eprintln!("bf16 vs f32 render, relative RMS difference {rel:.2e}");
+    assert!(rel > 0.0, "bf16 not in use");
+    assert!(rel < 5e-2, "bf16 render moved {rel:.2e} (relative RMS)");
+}

@@ -32,10 +32,10 @@ pub struct ModelArgs {
     /// Leave the head still (no head model).
     #[arg(long)]
     pub no_head: bool,
-    /// Arithmetic of the audio encoder: `f32` (exact), or `bf16`: weights and activations
-    /// rounded to bfloat16 and multiplied on Intel AMX tiles (sums in f32), about 2× faster on
-    /// base-size encoders, features within about 1 % RMS. Needs a CPU with AMX-BF16 (Sapphire
-    /// Rapids or later); elsewhere it warns and stays f32.
+    /// Arithmetic of the audio encoder and the face model's motion projections: `f32` (exact),
+    /// or `bf16`: weights and activations rounded to bfloat16 and multiplied on Intel AMX tiles
+    /// (sums in f32), for faster streaming of large models; features within about 1 % RMS.
+    /// Needs a CPU with AMX-BF16 (Sapphire Rapids or later); elsewhere it warns and stays f32.
     #[arg(long, value_enum, default_value_t = Precision::F32)]
     pub precision: Precision,
 }
@@ -109,10 +109,10 @@ impl ModelArgs {
         };
         let mut synth =
             Holistic::load(&path, opts).with_context(|| format!("loading {}", path.display()))?;
-        if self.precision == Precision::Bf16 && !synth.use_bf16_encoder() {
+        if self.precision == Precision::Bf16 && !synth.use_bf16() {
             eprintln!(
                 "warning: --precision bf16 needs AMX-BF16, which this CPU or OS does not offer; \
-                 the audio encoder runs in f32"
+                 the models run in f32"
             );
         }
         Ok(synth)

@@ -210,6 +210,12 @@ pub struct FaceUnet {
 }
 
 impl FaceUnet {
+    /// The motion input and output projections (15069 wide on the official model, most of
+    /// the denoiser's multiply work at width 64) in bfloat16 on AMX tiles; false without AMX.
+    pub fn use_bf16_projections(&mut self) -> bool {
+        self.in_embed.use_bf16() & self.out_embed.use_bf16()
+    }
+
     /// Loads every denoiser tensor with its expected shape; tensors under `encoder.`/`decoder.`/
     /// `audio_feature_map.` that the configuration does not explain are an error (strict load).
     pub fn load(cfg: &FaceUnetConfig, w: &WeightMap, dev: &Device) -> Result<Self> {

@@ -726,6 +726,12 @@ impl FrameLinear {
         self.weight_t.device()
     }
 
+    /// Inference on AMX tiles in bfloat16 from now on ([`PackedLinear::use_bf16`]); false when
+    /// there is no packed (inference) copy or no AMX.
+    pub fn use_bf16(&mut self) -> bool {
+        self.packed.as_mut().is_some_and(PackedLinear::use_bf16)
+    }
+
     pub fn out_dim(&self) -> usize {
         self.weight_t.dim(1).unwrap_or(0)
     }

@@ -236,10 +236,11 @@ impl Holistic {
         &self.face.w2v
     }
 
-    /// The audio encoder in bfloat16 on AMX tiles ([`Wav2Vec2Model::use_bf16`]); false where the
-    /// CPU or OS has no AMX (the encoder stays f32).
-    pub fn use_bf16_encoder(&mut self) -> bool {
-        self.face.w2v.use_bf16()
+    /// The audio encoder ([`Wav2Vec2Model::use_bf16`]) and the face model's motion projections
+    /// ([`FaceUnet::use_bf16_projections`]) in bfloat16 on AMX tiles; false where the CPU or OS
+    /// has no AMX (everything stays f32).
+    pub fn use_bf16(&mut self) -> bool {
+        self.face.w2v.use_bf16() && self.face.unet.use_bf16_projections()
     }
 
     /// Channels of the denoisers' audio features.
