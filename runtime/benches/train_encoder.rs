@@ -1,8 +1,9 @@
 //! Encoder pre-training speed (`facecast train-encoder`'s step): the default small Wav2Vec2,
 //! batch 8 of 80-frame crops (1.6 s), alternating the 50 Hz and 30 fps (3DiFACE) orders as
 //! the training loop does, random audio and labels. Baseline in the same run: the same
-//! trainer with the CNN and positional conv built from elementary candle ops
-//! (`with_elementary_ops(true)`, the implementation before the fused ops). Rounds
+//! trainer with the CNN, positional conv, linears, LayerNorms and attention built from
+//! elementary candle ops (`with_elementary_ops(true)`, the implementation before the fused
+//! ops; the head, loss and AdamW are shared). Rounds
 //! alternate the two so machine load hits both alike. Run with
 //! `cargo bench -p facecast-runtime --bench train_encoder` (`-- ROUNDS` to change the count,
 //! `-- fused` to time the fused path alone, e.g. under a profiler).

@@ -1,15 +1,16 @@
 //! Autograd ops with hand-written backward passes for the trainable Wav2Vec2's convolutions:
-//! the feature encoder's strided convs (optionally fused with GELU), its first layer's group
-//! norm fused with GELU, and the grouped positional conv.
+//! the whole CNN feature encoder as one op (strided convs, the first layer's group norm,
+//! GELU), and the grouped positional conv; also the element-wise helpers `dense_ops` shares.
 //!
 //! Why: built from elementary candle ops, these layers made a dozen full-size temporaries per
 //! layer (gathered taps, norm statistics, GELU's derivative, zero-filled gradients of every
 //! narrow and cat) forward and again backward, over 5135 × 64 positions per crop in the first
 //! layer; that dominated a training step. Here each layer is one pass forward and one
-//! backward. A conv on time-major `[B, T, Cin]` is one matrix multiply over overlapping
-//! strided windows (the `k·Cin` inputs of an output frame are contiguous), so there is no
-//! im2col copy. The mathematics is the elementary-op graph's (`Wav2Vec2Grad` keeps that
-//! graph, and the tests compare gradients with it).
+//! backward, and candle's graph sees only the CNN's input and output. A conv on time-major
+//! `[B, T, Cin]` is one matrix multiply over overlapping strided windows (the `k·Cin` inputs
+//! of an output frame are contiguous), so there is no im2col copy. The mathematics is the
+//! elementary-op graph's (`Wav2Vec2Grad` keeps that graph, and the tests compare gradients
+//! with it).
 
 use std::sync::Mutex;
 
