@@ -8,6 +8,7 @@ use facecast_runtime::diffusion::{Sampling, StepSubset};
 use facecast_runtime::engine::Preset;
 use facecast_runtime::synth::streaming::{FeatureOptions, StreamingSynth};
 use facecast_runtime::synth::{Bundle, Holistic, SynthOptions};
+use nice_plug::prelude::nice_warn;
 
 macro_rules! default_file {
     ($p:literal) => {
@@ -43,6 +44,9 @@ pub struct ModelSettings {
     pub steps: usize,
     pub guidance: f64,
     pub seed: u64,
+    /// Encoder and face projections in bfloat16 on AMX tiles (ignored, with a log line, where
+    /// the CPU has no AMX).
+    pub bf16: bool,
 }
 
 impl ModelSettings {
@@ -57,6 +61,7 @@ impl ModelSettings {
             },
             guidance: guidance as f64,
             seed: seed.max(0) as u64,
+            bf16: false,
         }
     }
 }
@@ -115,7 +120,13 @@ fn load_from(path: &Path, s: &ModelSettings) -> facecast_runtime::Result<Streami
         identity: bundle.identity,
         head: true,
     };
-    StreamingSynth::new(Holistic::load(path, opts)?, FeatureOptions::default())
+    let mut synth = Holistic::load(path, opts)?;
+    if s.bf16 && !synth.use_bf16() {
+        nice_warn!(
+            "facecast: bf16 needs AMX-BF16, which this CPU or OS does not offer; running f32"
+        );
+    }
+    StreamingSynth::new(synth, FeatureOptions::default())
 }
 
 #[cfg(test)]

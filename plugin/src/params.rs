@@ -106,6 +106,10 @@ pub struct FacecastParams {
     /// Gain on the motion sent (expressiveness).
     #[id = "expressiveness"]
     pub expressiveness: FloatParam,
+    /// The audio encoder and face projections in bfloat16 on AMX tiles (`--precision bf16`):
+    /// what lets official-size models stream in real time on a CPU that has AMX.
+    #[id = "bf16"]
+    pub bf16: BoolParam,
 
     #[persist = "text"]
     pub text: Mutex<TextSettings>,
@@ -152,6 +156,7 @@ impl FacecastParams {
             seed: IntParam::new("Seed", 10, IntRange::Linear { min: 0, max: 9999 })
                 .non_automatable(),
             head_motion: BoolParam::new("Head motion", true),
+            bf16: BoolParam::new("Precision bf16 (AMX)", false).non_automatable(),
             expressiveness: FloatParam::new(
                 "Expressiveness",
                 1.0,

@@ -405,13 +405,16 @@ impl Engine {
         let p = self.params.clone();
         let text = p.text();
         let preset = p.preset.value().preset();
-        let wanted = ModelSettings::new(
-            text.model_path.clone(),
-            preset,
-            p.steps.value(),
-            p.guidance.value(),
-            p.seed.value(),
-        );
+        let wanted = ModelSettings {
+            bf16: p.bf16.value(),
+            ..ModelSettings::new(
+                text.model_path.clone(),
+                preset,
+                p.steps.value(),
+                p.guidance.value(),
+                p.seed.value(),
+            )
+        };
         if self.model_settings.as_ref() != Some(&wanted) {
             self.end_segment(false);
             self.shared.set_state(EngineState::Loading);

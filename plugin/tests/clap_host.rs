@@ -60,6 +60,7 @@ fn clap_descriptor_ports_params_latency_and_state() {
             "Guidance scale",
             "Head motion",
             "OSC port",
+            "Precision bf16 (AMX)",
             "Preset",
             "Profile",
             "Seed",

@@ -326,8 +326,9 @@ fn vst3_class_buses_params_latency_and_state() {
     }
     let mut names: Vec<&str> = p.params.keys().map(|s| s.as_str()).collect();
     names.sort();
-    assert_eq!(names.len(), 10, "{names:?}");
+    assert_eq!(names.len(), 11, "{names:?}");
     assert!(names.contains(&"Preset") && names.contains(&"OSC port"));
+    assert!(names.contains(&"Precision bf16 (AMX)"));
 
     // Mono and stereo are accepted, a 5-channel layout is not.
     assert_eq!(p.set_channels(1), kResultOk);
