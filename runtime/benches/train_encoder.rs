@@ -28,6 +28,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() {
+    facecast_runtime::kernels::pin_thread_count();
     let rounds: usize = std::env::args()
         .skip(1)
         .find_map(|a| a.parse().ok())
