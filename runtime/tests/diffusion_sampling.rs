@@ -329,10 +329,10 @@ fn the_fused_step_equals_face_step_for_every_method() {
     }
 }
 
-/// Gaussian noise fills in parallel chunks: the values must not depend on the thread count,
-/// and the chunks (separate ChaCha streams of one seed) must not repeat each other.
+/// Gaussian noise: the same for the same seed whatever the thread count, new on every call,
+/// and without correlation between neighbouring values.
 #[test]
-fn gaussian_noise_is_independent_of_threads_and_chunks_differ() {
+fn gaussian_noise_is_independent_of_threads_and_calls_differ() {
     let dev = Device::Cpu;
     let n = 100_000;
     let values = |t: &Tensor| t.to_vec1::<f32>().unwrap();
@@ -349,10 +349,7 @@ fn gaussian_noise_is_independent_of_threads_and_chunks_differ() {
     assert_eq!(values(&a1), values(&b1));
     assert_eq!(values(&a2), values(&b2));
     assert_ne!(values(&a1), values(&a2), "each call draws new noise");
-    // Chunk k and chunk k+1 (16384 values each) are uncorrelated.
     let v = values(&a1);
-    let (c0, c1) = (&v[..16_384], &v[16_384..32_768]);
-    let corr = c0.iter().zip(c1).map(|(x, y)| (x * y) as f64).sum::<f64>() / 16_384.0;
-    assert!(corr.abs() < 0.05, "neighbouring chunks correlate: {corr}");
-    assert_ne!(c0[..8], c1[..8]);
+    let lag1 = v.windows(2).map(|w| (w[0] * w[1]) as f64).sum::<f64>() / (n - 1) as f64;
+    assert!(lag1.abs() < 0.02, "neighbouring values correlate: {lag1}");
 }

@@ -8,10 +8,9 @@ use std::path::Path;
 use candle_core::{Device, Tensor};
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::kernels::normal::fill_normal;
 use crate::{Error, Result};
 
 /// Supplies noise tensors in call order (x_T first, then one per step).
@@ -38,31 +37,14 @@ impl GaussianNoise {
     }
 }
 
-/// Values per independently seeded ChaCha stream in [`GaussianNoise`].
-const NORMAL_CHUNK: usize = 16_384;
-
 impl NoiseSource for GaussianNoise {
-    /// The official-size face draws 16 × 15069 normals per step, a tenth of a streaming
-    /// window's time when drawn in sequence. Each call takes one seed from the source's own
-    /// stream, and each chunk of [`NORMAL_CHUNK`] values is its own ChaCha stream of that seed,
-    /// so the chunks fill in parallel and the values do not depend on the thread count.
+    /// Each call takes one key from the source's seeded stream and fills the tensor with the
+    /// counter-based sampler of [`fill_normal`] (the official-size face draws 16 × 15069 normals
+    /// per step; one by one through a ziggurat they cost a seventh of a streaming window).
     fn sample(&mut self, shape: &[usize], dev: &Device) -> Result<Tensor> {
         let n: usize = shape.iter().product();
-        let call_seed = self.rng.next_u64();
-        let std = self.std;
         let mut v = vec![0f32; n];
-        let fill = |(i, chunk): (usize, &mut [f32])| {
-            let mut r = ChaCha8Rng::seed_from_u64(call_seed);
-            r.set_stream(i as u64);
-            for x in chunk {
-                *x = r.sample::<f32, _>(StandardNormal) * std;
-            }
-        };
-        if n > NORMAL_CHUNK {
-            v.par_chunks_mut(NORMAL_CHUNK).enumerate().for_each(fill);
-        } else {
-            v.chunks_mut(NORMAL_CHUNK).enumerate().for_each(fill);
-        }
+        fill_normal(&mut v, self.rng.next_u64(), self.std);
         tensor(v, shape, dev)
     }
 }
@@ -170,13 +152,13 @@ impl NoiseSource for DispNoise {
             )));
         }
         let n: usize = shape.iter().product();
-        let data = (0..n)
-            .map(|i| {
-                let c = i % v;
-                let z: f32 = self.rng.sample(StandardNormal);
-                self.mean[c] + self.sigma[c] * z
-            })
-            .collect();
+        let mut data = vec![0f32; n];
+        fill_normal(&mut data, self.rng.next_u64(), 1.0);
+        for frame in data.chunks_mut(v) {
+            for ((z, m), s) in frame.iter_mut().zip(&self.mean).zip(&self.sigma) {
+                *z = m + s * *z;
+            }
+        }
         tensor(data, shape, dev)
     }
 }

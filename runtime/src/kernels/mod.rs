@@ -10,6 +10,7 @@ pub mod act;
 pub mod amx;
 pub mod gemm;
 pub mod norm;
+pub mod normal;
 pub mod packed;
 pub(crate) mod tensor;
 
