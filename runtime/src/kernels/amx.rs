@@ -260,8 +260,12 @@ unsafe impl Sync for SharedOut {}
 #[cfg(target_arch = "x86_64")]
 mod tiles {
     use std::arch::asm;
+    use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
 
     use super::{COLS, KT, ROWS};
+
+    /// B tiles (1 KB each) fetched ahead of their use.
+    const PREFETCH: usize = 8;
 
     #[repr(C, align(64))]
     struct Config([u8; 64]);
@@ -331,6 +335,14 @@ mod tiles {
         for kb in 0..kblocks {
             let bp = b.add(kb * ROWS * KT);
             let ap = a.add(kb * KT);
+            // The weight streams from memory once per call: without a prefetch each B tile
+            // load waited for DRAM (perf: the kernel stalled on the tile load after it). Ahead
+            // by PREFETCH tiles; past the block this is the next block's start (and a prefetch
+            // beyond the allocation is harmless: it never faults).
+            let ahead = bp.wrapping_add(PREFETCH * ROWS * KT) as *const i8;
+            for line in 0..ROWS {
+                _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(line * 64));
+            }
             load!(7, bp, KT * 2);
             load!(5, ap, lda_bytes);
             dot!(0, 5);
