@@ -38,7 +38,7 @@ enum Task {
     Corpus(corpus::CorpusArgs),
     /// Measure a trained model on a dataset split (jawOpen correlation vs an energy baseline,
     /// lip closure on p/b/m), rendering with the facecast binary.
-    Eval(eval::EvalArgs),
+    Eval(Box<eval::EvalArgs>),
     /// Bundle the plugin: `cargo xtask bundle facecast-plugin --release` makes
     /// `target/bundled/facecast.clap` and `facecast.vst3`.
     Bundle {
