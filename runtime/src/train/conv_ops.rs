@@ -586,7 +586,8 @@ pub(super) fn mul_assign(a: &mut [f32], b: &[f32]) {
 pub fn feature_encoder(audio: &Tensor, layers: &[ConvLayer<'_>], eps: f64) -> CResult<Tensor> {
     if audio.track_op() {
         return Err(op_err(
-            "feature encoder: gradients with respect to the audio are not implemented",
+            "feature encoder: the audio is input data and must not require a gradient \
+             (this op differentiates the layers' parameters only)",
         ));
     }
     let mut specs = Vec::with_capacity(layers.len());
