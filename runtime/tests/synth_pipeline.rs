@@ -3,7 +3,7 @@
 //! tests check how the pieces are put together.
 
 mod common;
-use common::data;
+use common::{data, max_abs};
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -137,14 +137,7 @@ fn clip_features_match_the_authors_audio_chain() {
         .unwrap();
     let feat = synth.clip_features_normalised(&audio, 32).unwrap();
     let want = &io["audio_feat"];
-    let d = (feat - want)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap();
+    let d = max_abs(&feat, want);
     assert!(d <= 2e-5, "audio_feat differs by {d}");
 }
 

@@ -262,16 +262,7 @@ fn base_size_stream_on_speech_matches_offline_cnn() {
         .last_hidden_state
         .squeeze(0)
         .unwrap();
-    let d = off
-        .sub(&w.last_hidden_state)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap();
-    assert!(d.to_scalar::<f32>().unwrap() <= 1e-5);
+    assert!(max_abs(&off, &w.last_hidden_state) <= 1e-5);
 }
 
 fn row_stats(a: &[f32], b: &[f32], c: usize) -> Vec<(f32, f32)> {

@@ -13,6 +13,8 @@ pub mod norm;
 pub mod normal;
 pub mod packed;
 pub(crate) mod tensor;
+#[cfg(test)]
+mod test_values;
 
 pub use gemm::{sgemm, sgemm_serial, MatMut, MatRef};
 

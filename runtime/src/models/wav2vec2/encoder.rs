@@ -138,6 +138,7 @@ impl PosConv {
         let tp = t + 2 * pad;
         // One group per task: each multiply is small (M = T, N = C/G), so threading
         // inside it does not pay, threading across groups does.
+        let zero_bias = vec![0f32; if self.w16.is_empty() { 0 } else { cg }];
         let per_group: Vec<Vec<f32>> = (0..self.groups)
             .into_par_iter()
             .map(|gi| {
@@ -149,7 +150,7 @@ impl PosConv {
                 }
                 let mut o = vec![0f32; t * cg];
                 if let Some(w16) = self.w16.get(gi) {
-                    w16.forward_strided_serial(&hg, t, cg, &vec![0.0; cg], &mut o);
+                    w16.forward_strided_serial(&hg, t, cg, &zero_bias, &mut o);
                 } else {
                     let a = MatRef::strided(&hg, 0, t, self.k * cg, cg, 1);
                     let b = MatRef::new(&self.w[gi], cg, self.k * cg).t();
