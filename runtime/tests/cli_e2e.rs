@@ -71,6 +71,54 @@ fn render_then_edit_keeps_the_kept_frames() {
 }
 
 #[test]
+fn render_cuts_long_clips_into_the_windows_asked_for() {
+    let (bundle, wav) = model_dir("windows");
+    let dir = bundle.parent().unwrap();
+    let (b, w) = (bundle.to_str().unwrap(), wav.to_str().unwrap());
+    let out = dir.join("w.json");
+    facecast(&[
+        "render",
+        w,
+        "-o",
+        out.to_str().unwrap(),
+        "--model",
+        b,
+        "--window",
+        "32",
+        "--overlap",
+        "8",
+    ]);
+    let rec = Recording::load(&out).unwrap();
+    assert_eq!(rec.frames().len(), 66);
+    // 32-frame windows at 0, 24, 48; each new chunk starts after the 8 in-painted frames.
+    assert_eq!(
+        rec.header().metadata["chunk_starts"],
+        serde_json::json!([0, 32, 56])
+    );
+    assert!(rec
+        .frames()
+        .iter()
+        .all(|f| f.values().iter().all(|v| v.is_finite())));
+    let o = Command::new(env!("CARGO_BIN_EXE_facecast"))
+        .args([
+            "render",
+            w,
+            "-o",
+            "/dev/null",
+            "--model",
+            b,
+            "--window",
+            "1",
+        ])
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--window 1"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
 fn stream_sends_every_frame_over_osc() {
     let (bundle, wav) = model_dir("stream");
     let dir = bundle.parent().unwrap();
@@ -94,6 +142,8 @@ fn stream_sends_every_frame_over_osc() {
         wav.to_str().unwrap(),
         "--fast",
         "--quiet",
+        "--encoder-context",
+        "12",
         "--to",
         &format!("flame@127.0.0.1:{port}"),
         "--model",

@@ -28,9 +28,35 @@ pub struct RenderArgs {
     #[arg(long, default_value = "mix")]
     pub channel: String,
     #[command(flatten)]
+    pub windows: WindowArgs,
+    #[command(flatten)]
     pub model: ModelArgs,
     #[command(flatten)]
     pub rig: super::retarget::RigArgs,
+}
+
+/// How a long clip is cut into diffusion windows.
+#[derive(Args, Debug, Clone, Copy)]
+pub struct WindowArgs {
+    /// Longest diffusion window, frames (rounded down to the model's multiple): a clip up to
+    /// this long is one window, longer ones are windows in-painted onto their overlap.
+    #[arg(long, default_value_t = RenderOptions::default().max_window)]
+    pub window: usize,
+    /// Frames each window shares with the previous one (at most half a window).
+    #[arg(long, default_value_t = RenderOptions::default().overlap)]
+    pub overlap: usize,
+}
+
+impl WindowArgs {
+    fn options(&self) -> Result<RenderOptions> {
+        if self.window < 2 {
+            bail!("--window {}: a window needs at least 2 frames", self.window);
+        }
+        Ok(RenderOptions {
+            max_window: self.window,
+            overlap: self.overlap,
+        })
+    }
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -61,6 +87,8 @@ pub struct EditArgs {
     #[arg(long, default_value = "mix")]
     pub channel: String,
     #[command(flatten)]
+    pub windows: WindowArgs,
+    #[command(flatten)]
     pub model: ModelArgs,
 }
 
@@ -74,14 +102,14 @@ fn identity(path: &Path) -> ModelIdentity {
 
 fn to_recording(
     synth: &Holistic,
+    opts: RenderOptions,
     values: &[f32],
     seed: u64,
     model: &Path,
     audio: &Path,
 ) -> Result<Recording> {
     let frames = values.len() / synth.layout().len().max(1);
-    let (_, overlap, starts) =
-        window_starts(frames, synth.frame_multiple(), RenderOptions::default());
+    let (_, overlap, starts) = window_starts(frames, synth.frame_multiple(), opts);
     let chunk_starts: Vec<usize> = starts
         .iter()
         .enumerate()
@@ -156,20 +184,15 @@ pub fn run_render(a: RenderArgs) -> Result<()> {
     let model = a.model.bundle_path()?;
     let channel: ChannelSelect = a.channel.parse()?;
     let audio = load_for_model(&a.audio, channel)?;
+    let opts = a.windows.options()?;
     for k in 0..a.samples {
         let mut margs = a.model.clone();
         margs.seed = a.model.seed.wrapping_add(k as u64);
         let synth = margs.load("full")?;
         let t = std::time::Instant::now();
         let mut bar = progress_bar("render");
-        let v = render(
-            &synth,
-            &audio,
-            None,
-            RenderOptions::default(),
-            Some(&mut bar),
-        )?;
-        let rec = to_recording(&synth, &v, margs.seed, &model, &a.audio)?;
+        let v = render(&synth, &audio, None, opts, Some(&mut bar))?;
+        let rec = to_recording(&synth, opts, &v, margs.seed, &model, &a.audio)?;
         // Rig adapters (FLAME fit, map, blinks, smoothing), fresh per sample.
         let mut chain = a
             .rig
@@ -249,6 +272,7 @@ pub fn parse_keyframes(spec: &str, frames: usize) -> Result<Vec<bool>> {
 }
 
 pub fn run_edit(a: EditArgs) -> Result<()> {
+    let opts = a.windows.options()?;
     let synth = a.model.load("full")?;
     let channel: ChannelSelect = a.channel.parse()?;
     let audio = load_for_model(&a.audio, channel)?;
@@ -303,14 +327,15 @@ pub fn run_edit(a: EditArgs) -> Result<()> {
         },
     };
     let mut bar = progress_bar("edit");
-    let v = render(
+    let v = render(&synth, &audio, Some((&values, &keep)), opts, Some(&mut bar))?;
+    let rec = to_recording(
         &synth,
-        &audio,
-        Some((&values, &keep)),
-        RenderOptions::default(),
-        Some(&mut bar),
+        opts,
+        &v,
+        a.model.seed,
+        &a.model.bundle_path()?,
+        &a.audio,
     )?;
-    let rec = to_recording(&synth, &v, a.model.seed, &a.model.bundle_path()?, &a.audio)?;
     save(&rec, &a.out)
 }
 

@@ -48,6 +48,10 @@ pub struct OutputArgs {
     /// Override the preset: lookahead frames L (generated, thrown away).
     #[arg(long)]
     pub lookahead: Option<usize>,
+    /// Audio before each window that the Wav2Vec2 transformer sees, frames (30 fps): more
+    /// context gives features closer to an offline render's, at more compute per window.
+    #[arg(long, default_value_t = FeatureOptions::default().encoder_context)]
+    pub encoder_context: usize,
     /// Never reduce steps or lengthen hops when falling behind real time.
     #[arg(long)]
     pub no_adapt: bool,
@@ -165,7 +169,13 @@ fn run_engine(
 ) -> Result<StreamStats> {
     let preset: Preset = o.preset.parse()?;
     let synth = m.load(&preset.steps().to_string())?;
-    let model = StreamingSynth::new(synth, FeatureOptions::default())?;
+    let model = StreamingSynth::new(
+        synth,
+        FeatureOptions {
+            encoder_context: o.encoder_context,
+            ..FeatureOptions::default()
+        },
+    )?;
     let plan = plan(o, model.frame_multiple())?;
     let layout = model.layout();
     // Rig adapters between the models and the sinks (identity unless asked for).

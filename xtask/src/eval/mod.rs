@@ -14,6 +14,9 @@
 //! - Head beat alignment against the targets' head beats, with the target against itself and
 //!   against another clip's target as references (`beats`).
 //! - The jawOpen and closure figures again on what the streaming engine sends (`streaming`).
+//!
+//! Every clip is rendered in the style its targets were made with (the manifest's `style`, as
+//! `--identity`), unless `--identity` fixes one for all.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -50,6 +53,10 @@ pub struct EvalArgs {
     /// Seed of the evaluated animation (`--seed`; diversity samples use seed, seed+1, ...).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Speaking style (identity class) to render every clip with. Default: each clip's own style
+    /// from the dataset manifest (the style its targets were made with), else the bundle's.
+    #[arg(long)]
+    pub identity: Option<usize>,
     /// Lip-gap threshold for "closed".
     #[arg(long, default_value_t = 0.05)]
     pub closed_below: f32,
@@ -80,6 +87,9 @@ pub struct EvalArgs {
     /// `facecast stream --lookahead` (default: the preset's).
     #[arg(long)]
     pub stream_lookahead: Option<usize>,
+    /// `facecast stream --encoder-context` (default: facecast's).
+    #[arg(long)]
+    pub stream_encoder_context: Option<usize>,
     /// Also render offline at these steps (e.g. the preset's: 10 for balanced) so the report
     /// separates the streaming windows from the lower step count.
     #[arg(long)]
@@ -180,6 +190,7 @@ struct Clip {
     wav: PathBuf,
     motion: PathBuf,
     phonemes: Option<PathBuf>,
+    style: Option<usize>,
 }
 
 fn clips(data: &Path, split: &str) -> Result<Vec<Clip>> {
@@ -195,6 +206,7 @@ fn clips(data: &Path, split: &str) -> Result<Vec<Clip>> {
                 wav: data.join(c["audio"].as_str()?),
                 motion: data.join(c["motion"].as_str()?),
                 phonemes: c["phonemes"].as_str().map(|p| data.join(p)),
+                style: c["style"].as_u64().map(|s| s as usize),
             })
         })
         .collect())
@@ -210,16 +222,15 @@ fn load(rec: &Path) -> Result<(Layout, Vec<Vec<f32>>)> {
 /// to `out`, `out-1`, `out-2`, ...
 fn render(
     a: &EvalArgs,
-    wav: &Path,
+    t: &Target,
     steps: &str,
     out: &Path,
     samples: usize,
     guidance: Option<f64>,
-    id: &str,
 ) -> Result<()> {
     let mut cmd = Command::new(&a.facecast);
     cmd.arg("render")
-        .arg(wav)
+        .arg(&t.wav)
         .arg("--out")
         .arg(out)
         .arg("--model")
@@ -233,7 +244,10 @@ fn render(
     if let Some(g) = guidance {
         cmd.arg("--guidance").arg(g.to_string());
     }
-    run_facecast(a, cmd, "render", id)
+    if let Some(i) = t.identity {
+        cmd.arg("--identity").arg(i.to_string());
+    }
+    run_facecast(a, cmd, "render", &t.id)
 }
 
 /// Runs a `facecast` command built by the caller; its stderr is the error when it fails.
@@ -261,7 +275,7 @@ fn sample_path(out: &Path, i: usize) -> PathBuf {
 }
 
 /// One clip's ground truth, loaded once and scored against every animation made from it.
-struct Target {
+pub struct Target {
     id: String,
     wav: PathBuf,
     rows: Vec<Vec<f32>>,
@@ -269,9 +283,11 @@ struct Target {
     neck: Vec<[f64; 3]>,
     /// P/B/M intervals in seconds.
     bilabials: Vec<(f64, f64)>,
+    /// The style the animation is rendered with (`None`: the bundle's).
+    identity: Option<usize>,
 }
 
-fn load_target(c: &Clip) -> Result<Target> {
+fn load_target(c: &Clip, fixed_identity: Option<usize>) -> Result<Target> {
     let (tl, rows) = load(&c.motion)?;
     let ch = arkit_channels(&tl)?;
     let neck = neck_track(&tl, &rows).with_context(|| format!("target of {}", c.id))?;
@@ -298,6 +314,7 @@ fn load_target(c: &Clip) -> Result<Target> {
         ch,
         neck,
         bilabials,
+        identity: fixed_identity.or(c.style),
     })
 }
 
@@ -502,15 +519,7 @@ fn diversity_at(a: &EvalArgs, targets: &[Target], g: f64) -> Result<Value> {
     let mut tracks = Vec::new();
     for t in &targets[..n] {
         let out = dir.join(format!("{}.json", t.id));
-        render(
-            a,
-            &t.wav,
-            &a.steps,
-            &out,
-            a.diversity_samples,
-            Some(g),
-            &t.id,
-        )?;
+        render(a, t, &a.steps, &out, a.diversity_samples, Some(g))?;
         let mut samples = Vec::new();
         let mut layout = None;
         for i in 0..a.diversity_samples {
@@ -566,7 +575,10 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     if a.max_clips > 0 {
         list.truncate(a.max_clips);
     }
-    let targets = list.iter().map(load_target).collect::<Result<Vec<_>>>()?;
+    let targets = list
+        .iter()
+        .map(|c| load_target(c, a.identity))
+        .collect::<Result<Vec<_>>>()?;
 
     // Offline render: the reference figures.
     let mut off = LipScores::default();
@@ -574,7 +586,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let (mut pred_necks, mut target_necks) = (Vec::new(), Vec::new());
     for (i, t) in targets.iter().enumerate() {
         let out = a.out.join(format!("{}.json", t.id));
-        render(a, &t.wav, &a.steps, &out, 1, a.guidance, &t.id)?;
+        render(a, t, &a.steps, &out, 1, a.guidance)?;
         let (pl, prow) = load(&out)?;
         let frames = off.add(t, &pl, &prow, &fit, a.closed_below)?;
         let neck = neck_track(&pl, &prow).with_context(|| format!("animation of {}", t.id))?;
@@ -595,7 +607,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         let mut st_beats = BeatScores::default();
         for (i, t) in targets.iter().enumerate() {
             let out = dir.join(format!("{}.json", t.id));
-            streaming::record(a, &t.wav, &out, &t.id)?;
+            streaming::record(a, t, &out)?;
             let (pl, prow) = load(&out)?;
             st.add(t, &pl, &prow, &fit, a.closed_below)?;
             let neck = neck_track(&pl, &prow).with_context(|| format!("stream of {}", t.id))?;
@@ -617,7 +629,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
                 let mut r_beats = BeatScores::default();
                 for (i, t) in targets.iter().enumerate() {
                     let out = dir.join(format!("{}.json", t.id));
-                    render(a, &t.wav, steps, &out, 1, a.guidance, &t.id)?;
+                    render(a, t, steps, &out, 1, a.guidance)?;
                     let (pl, prow) = load(&out)?;
                     r.add(t, &pl, &prow, &fit, a.closed_below)?;
                     let neck =
@@ -640,6 +652,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             "steps": a.stream_steps.clone().unwrap_or_else(|| "the preset's".into()),
             "crossfade": !a.stream_no_crossfade,
             "lookahead": a.stream_lookahead.map_or_else(|| json!("the preset's"), |l| json!(l)),
+            "encoder_context": a.stream_encoder_context.map_or_else(|| json!("facecast's"), |c| json!(c)),
             "frames": st.pred.len(),
             "jaw_open_pearson": {"streaming": st.jaw_pearson(), "offline": off.jaw_pearson(), "relative_difference": jaw, "within_10_percent": within(jaw)},
             "closure_recall": {"streaming": st.recall(), "offline": off.recall(), "relative_difference": rec, "within_10_percent": within(rec)},
@@ -672,6 +685,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let report = json!({
         "model": a.model, "data": a.data, "split": a.split, "clips": list.len(), "frames": off.pred.len(),
         "steps": a.steps, "guidance": a.guidance, "seed": a.seed,
+        "identity": a.identity.map_or_else(|| json!("each clip's style (manifest)"), |i| json!(i)),
         "jaw_open": {
             "model_pearson": off.jaw_pearson(),
             "energy_baseline_pearson": pearson(&off.base, &off.target),

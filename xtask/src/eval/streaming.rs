@@ -7,13 +7,13 @@ use std::process::Command;
 
 use anyhow::Result;
 
-use super::EvalArgs;
+use super::{EvalArgs, Target};
 
-/// Streams `wav` through the engine and records what it sends to `out` (a `.json` recording).
-pub fn record(a: &EvalArgs, wav: &Path, out: &Path, id: &str) -> Result<()> {
+/// Streams the clip's audio through the engine and records what it sends to `out` (a `.json` recording).
+pub fn record(a: &EvalArgs, t: &Target, out: &Path) -> Result<()> {
     let mut cmd = Command::new(&a.facecast);
     cmd.arg("stream")
-        .arg(wav)
+        .arg(&t.wav)
         .arg("--fast")
         .arg("--quiet")
         .arg("--preset")
@@ -30,13 +30,19 @@ pub fn record(a: &EvalArgs, wav: &Path, out: &Path, id: &str) -> Result<()> {
     if let Some(l) = a.stream_lookahead {
         cmd.arg("--lookahead").arg(l.to_string());
     }
+    if let Some(c) = a.stream_encoder_context {
+        cmd.arg("--encoder-context").arg(c.to_string());
+    }
     if let Some(s) = &a.stream_steps {
         cmd.arg("--steps").arg(s);
     }
     if let Some(g) = a.guidance {
         cmd.arg("--guidance").arg(g.to_string());
     }
-    super::run_facecast(a, cmd, "stream", id)
+    if let Some(i) = t.identity {
+        cmd.arg("--identity").arg(i.to_string());
+    }
+    super::run_facecast(a, cmd, "stream", &t.id)
 }
 
 /// `(streaming − offline) / |offline|`; `None` when either is not finite or offline is 0.
