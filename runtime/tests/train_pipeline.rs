@@ -482,10 +482,22 @@ fn training_is_deterministic_and_resume_equals_an_uninterrupted_run() {
 
 #[test]
 fn trained_model_folder_renders_and_finetune_changes_only_style_and_output() {
-    let data = tiny_dataset("model-data");
-    let out = tmp("model");
+    for extensions in [false, true] {
+        trained_model_renders_and_finetunes(extensions);
+    }
+}
+
+/// With `extensions`, the face has facecast's style input and frame-aligned audio.
+fn trained_model_renders_and_finetunes(extensions: bool) {
+    let tag = if extensions { "-ext" } else { "" };
+    let data = tiny_dataset(&format!("model-data{tag}"));
+    let out = tmp(&format!("model{tag}"));
     let enc = Encoder::random(3).unwrap();
-    let cfg = tiny_cfg();
+    let cfg = TrainConfig {
+        style_input: extensions,
+        aligned_audio: extensions,
+        ..tiny_cfg()
+    };
     let bundle = train_model(&data, &out, &enc, &cfg, false, &mut quiet()).unwrap();
     let opts = SynthOptions {
         sampling: Sampling::Full,
@@ -494,6 +506,10 @@ fn trained_model_folder_renders_and_finetune_changes_only_style_and_output() {
         identity: 1,
         head: true,
     };
+    let manifest = std::fs::read_to_string(out.join("face/manifest.json")).unwrap();
+    for flag in ["\"style_input\": true", "\"aligned_audio\": true"] {
+        assert_eq!(manifest.contains(flag), extensions, "{flag} in {manifest}");
+    }
     let synth = Holistic::load(&bundle, opts.clone()).unwrap();
     let lay = synth.layout();
     assert_eq!(lay.len(), 58);
@@ -507,7 +523,7 @@ fn trained_model_folder_renders_and_finetune_changes_only_style_and_output() {
     let v2 = render(&synth, &audio, None, RenderOptions::default(), None).unwrap();
     assert_eq!(v, v2, "seeded render");
 
-    let tuned = tmp("tuned");
+    let tuned = tmp(&format!("tuned{tag}"));
     let fc = FinetuneConfig {
         steps: 5,
         batch: 2,
@@ -531,14 +547,15 @@ fn trained_model_folder_renders_and_finetune_changes_only_style_and_output() {
         }
     }
     changed.sort();
-    assert_eq!(
-        changed,
-        vec![
-            "decoder.out_embed.bias".to_string(),
-            "decoder.out_embed.weight".into(),
-            "decoder.style_map.weight".into()
-        ]
-    );
+    let mut expected = vec![
+        "decoder.out_embed.bias".to_string(),
+        "decoder.out_embed.weight".into(),
+        "decoder.style_map.weight".into(),
+    ];
+    if extensions {
+        expected.push("encoder.style_embed.weight".into());
+    }
+    assert_eq!(changed, expected);
     assert!(changed
         .iter()
         .all(|k| FINETUNE_PREFIXES.iter().any(|p| k.starts_with(p))));

@@ -73,6 +73,15 @@ pub struct TrainArgs {
     /// Use only the first N clean train clips (and their variants); 0 = all.
     #[arg(long, default_value_t = 0)]
     pub max_clips: usize,
+    /// Give the face the style one-hot at its input too (facecast's extension; the official
+    /// model adds it only before the output layer, where a style can offset the motion but not
+    /// scale it).
+    #[arg(long)]
+    pub style_input: bool,
+    /// Give the face's lower levels frame-aligned audio (facecast's extension; the official
+    /// row-major reshape makes the output depend on the window length).
+    #[arg(long)]
+    pub aligned_audio: bool,
     /// Continue from OUT/checkpoint (same options required).
     #[arg(long)]
     pub resume: bool,
@@ -106,6 +115,8 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         val_every: a.val_every,
         augmented: !a.no_augmented,
         max_clips: a.max_clips,
+        style_input: a.style_input,
+        aligned_audio: a.aligned_audio,
         ..TrainConfig::default()
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;

@@ -14,7 +14,7 @@ pub mod normal;
 pub mod packed;
 pub(crate) mod tensor;
 #[cfg(test)]
-mod test_values;
+pub(crate) mod test_values;
 
 pub use gemm::{sgemm, sgemm_serial, MatMut, MatRef};
 

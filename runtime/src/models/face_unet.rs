@@ -37,6 +37,20 @@ pub struct FaceUnetConfig {
     pub num_identity_classes: usize,
     /// Input width of `audio_feature_map` (768 for wav2vec2-base).
     pub audio_dim: usize,
+    /// facecast's extension, not in the official models: the style one-hot also enters at the
+    /// input, `encoder.style_embed` (Linear classes → ch, no bias) added with the time
+    /// embedding. The official style map is added just before the affine output layer, so a
+    /// style can only offset the output; from the input it can change how far the mouth moves.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub style_input: bool,
+    /// facecast's extension, not in the official models: the audio given to a level at 1/f of
+    /// the frame rate stacks the f frames each of its steps covers (channel `c·f + j` at step τ
+    /// is frame `f·τ + j`). The official row-major reshape instead gives step τ frames
+    /// `τ + j·T/f`, so its output depends on the window length T; aligned, it does not (away
+    /// from the window's edges), and windows of any length see the audio they were trained on.
+    /// The tensors are the same either way: only the manifest tells.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub aligned_audio: bool,
 }
 
 impl FaceUnetConfig {
@@ -106,6 +120,7 @@ impl FaceUnetConfig {
             audio_dim: map[1],
             activation_present: act_present,
             norm_params_present: norm_params,
+            style_input: w.contains(STYLE_EMBED),
         })
     }
 
@@ -156,6 +171,11 @@ impl FaceUnetConfig {
             self.norm.is_some_and(|n| n.has_tensors()).to_string(),
             inf.norm_params_present.to_string(),
         );
+        cmp(
+            "style at the input (style_input)",
+            self.style_input.to_string(),
+            inf.style_input.to_string(),
+        );
         if errs.is_empty() {
             Ok(())
         } else {
@@ -179,6 +199,7 @@ pub struct InferredFace {
     /// `None` when there is no level to tell from.
     pub activation_present: Option<bool>,
     pub norm_params_present: bool,
+    pub style_input: bool,
 }
 
 /// Intermediate tensors (for parity tests): names as in the fixtures.
@@ -205,9 +226,14 @@ pub struct FaceUnet {
     dec_up: Vec<ResampleBlock>,
     dec_infuse: Vec<Infusion>,
     style_map: FrameLinear,
+    /// `Some` with [`FaceUnetConfig::style_input`].
+    style_embed: Option<FrameLinear>,
     out_embed: FrameLinear,
     audio_feature_map: FrameLinear,
 }
+
+/// Name of the input style embedding ([`FaceUnetConfig::style_input`]).
+const STYLE_EMBED: &str = "encoder.style_embed.weight";
 
 impl FaceUnet {
     /// The motion input and output projections (15069 wide on the official model, most of
@@ -287,6 +313,18 @@ impl FaceUnet {
             w,
             dev,
         )?;
+        let style_embed = if cfg.style_input {
+            Some(FrameLinear::load(
+                "encoder.style_embed",
+                cfg.num_identity_classes,
+                ch,
+                false,
+                w,
+                dev,
+            )?)
+        } else {
+            None
+        };
         let out_embed = FrameLinear::load("decoder.out_embed", ch, cfg.out_channel, true, w, dev)?;
         let audio_feature_map =
             FrameLinear::load("audio_feature_map", cfg.audio_dim, ch, true, w, dev)?;
@@ -301,6 +339,7 @@ impl FaceUnet {
             dec_up,
             dec_infuse,
             style_map,
+            style_embed,
             out_embed,
             audio_feature_map,
         })
@@ -470,6 +509,21 @@ impl FaceUnet {
         self.hidden_impl(x_t, 2, &[t, t], &a2, &o2, None)
     }
 
+    /// The full-rate audio `(B, ch, T)` as a level with `cur_t` steps sees it: `(B, ch·T/cur_t,
+    /// cur_t)`, row-major (official) or frame-aligned ([`FaceUnetConfig::aligned_audio`]).
+    fn level_audio(&self, audio: &Tensor, cur_t: usize) -> Result<Tensor> {
+        let (b, c, frames) = audio.dims3()?;
+        if !self.cfg.aligned_audio {
+            return Ok(audio.reshape((b, (), cur_t))?);
+        }
+        let f = frames / cur_t;
+        Ok(audio
+            .reshape((b, c, cur_t, f))?
+            .transpose(2, 3)?
+            .contiguous()?
+            .reshape((b, c * f, cur_t))?)
+    }
+
     /// Everything before the output projection: `(B, T, ch)`. `x_t` has batch `B / repeat`;
     /// each of its items is used for `repeat` consecutive batch items of the other inputs.
     fn hidden_impl(
@@ -519,6 +573,11 @@ impl FaceUnet {
             tr.enc_in_embed = Some(x.clone());
         }
         let x = x.broadcast_add(&self.time.forward(t)?)?;
+        let x = match &self.style_embed {
+            // (B, 1, ch) → (B, ch, 1), broadcast over the frames.
+            Some(e) => x.broadcast_add(&e.forward(&one_hot.unsqueeze(1)?)?.transpose(1, 2)?)?,
+            None => x,
+        };
         let mut x = self.in_infuse.forward(&x, &audio)?;
         if let Some(tr) = trace.as_deref_mut() {
             tr.enc_in_infuse = Some(x.clone());
@@ -527,8 +586,7 @@ impl FaceUnet {
         for (down, inf) in self.enc_down.iter().zip(&self.enc_infuse) {
             x = down.forward(&x)?;
             cur_t /= 2;
-            let a = audio.reshape((b, (), cur_t))?;
-            x = inf.forward(&x, &a)?;
+            x = inf.forward(&x, &self.level_audio(&audio, cur_t)?)?;
         }
         if let Some(tr) = trace.as_deref_mut() {
             tr.enc_out = Some(x.clone());
@@ -536,8 +594,7 @@ impl FaceUnet {
         for (up, inf) in self.dec_up.iter().zip(&self.dec_infuse) {
             x = up.forward(&x)?;
             cur_t *= 2;
-            let a = audio.reshape((b, (), cur_t))?;
-            x = inf.forward(&x, &a)?;
+            x = inf.forward(&x, &self.level_audio(&audio, cur_t)?)?;
         }
         let style = self.style_map.forward(&one_hot.unsqueeze(1)?)?; // (B, 1, ch)
         let x = x.transpose(1, 2)?.broadcast_add(&style)?.contiguous()?;

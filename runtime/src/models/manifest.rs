@@ -108,11 +108,11 @@ impl ModelManifest {
         match (self.kind, &self.face, &self.head) {
             (ModelKind::Face, Some(cfg), _) => {
                 cfg.cross_check(w)?;
-                Ok(LoadedModel::Face(FaceUnet::load(cfg, w, dev)?))
+                Ok(LoadedModel::Face(Box::new(FaceUnet::load(cfg, w, dev)?)))
             }
             (ModelKind::Head, _, Some(cfg)) => {
                 cfg.cross_check(w)?;
-                Ok(LoadedModel::Head(HeadUnet::load(cfg, w, dev)?))
+                Ok(LoadedModel::Head(Box::new(HeadUnet::load(cfg, w, dev)?)))
             }
             _ => Err(Error::Config(
                 "manifest has no configuration for its kind".into(),
@@ -122,8 +122,9 @@ impl ModelManifest {
 }
 
 pub enum LoadedModel {
-    Face(FaceUnet),
-    Head(HeadUnet),
+    // Boxed: both are several hundred bytes of layer handles.
+    Face(Box<FaceUnet>),
+    Head(Box<HeadUnet>),
 }
 
 /// Reads a manifest and its weights; returns the manifest, the weights (the face model's
@@ -245,6 +246,8 @@ pub fn face_config_from_args(params: &Value, audio_dim: usize) -> Result<FaceUne
             .transpose()?
             .unwrap_or(8),
         audio_dim,
+        style_input: false,
+        aligned_audio: false,
     };
     if let Some(d) = opt_str(params, "dec_model") {
         if d != "decoder_2layer_block_w_audio_new_layers" {
@@ -537,6 +540,9 @@ pub fn convert_checkpoint(
                         padding_type: PaddingMode::Reflect,
                         num_identity_classes: inf.num_identity_classes,
                         audio_dim,
+                        style_input: inf.style_input,
+                        // Not visible in the tensors; official checkpoints are row-major.
+                        aligned_audio: false,
                     }
                 }
             };

@@ -29,6 +29,8 @@ pub fn official_size_face_config(ch_multi: &[usize]) -> FaceUnetConfig {
         padding_type: PaddingMode::Reflect,
         num_identity_classes: 8,
         audio_dim: 768,
+        style_input: false,
+        aligned_audio: false,
     }
 }
 
@@ -63,6 +65,7 @@ pub fn random_head_checkpoint(cfg: &HeadUnetConfig, seed: u64) -> Result<HashMap
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernels::test_values::lcg;
     use crate::models::face_unet::FaceUnet;
     use crate::models::head_unet::HeadUnet;
     use crate::models::unet_blocks::WeightMap;
@@ -79,6 +82,8 @@ mod tests {
             padding_type: PaddingMode::Reflect,
             num_identity_classes: 8,
             audio_dim: 16,
+            style_input: false,
+            aligned_audio: false,
         };
         let w = WeightMap::new(random_face_checkpoint(&face, 3).unwrap());
         let inf = FaceUnetConfig::infer_from_weights(&w).unwrap();
@@ -136,5 +141,134 @@ mod tests {
         head.use_identity = true;
         let w = WeightMap::new(random_head_checkpoint(&head, 2).unwrap());
         HeadUnet::load(&head, &w, &Device::Cpu).unwrap();
+    }
+
+    /// Output difference between style 0 and style 5 over the frames of one random input.
+    fn style_difference(style_input: bool) -> Vec<Vec<f32>> {
+        let mut cfg = official_size_face_config(&[1, 2]);
+        (cfg.in_channel, cfg.out_channel, cfg.ch, cfg.audio_dim) = (6, 6, 8, 16);
+        cfg.style_input = style_input;
+        let mut t = random_face_checkpoint(&cfg, 7).unwrap();
+        if style_input {
+            // Only the input embedding acts, at a scale where the activations bend (at the
+            // initial scale the layers are nearly linear), as training can make it.
+            let e = t.get_mut("encoder.style_embed.weight").unwrap();
+            *e = (&*e * 8.0).unwrap();
+            let m = t.get_mut("decoder.style_map.weight").unwrap();
+            *m = m.zeros_like().unwrap();
+        }
+        let w = WeightMap::new(t);
+        let inf = FaceUnetConfig::infer_from_weights(&w).unwrap();
+        assert_eq!(inf.style_input, style_input);
+        cfg.cross_check(&w).unwrap();
+        let m = FaceUnet::load(&cfg, &w, &Device::Cpu).unwrap();
+        let dev = Device::Cpu;
+        let x = Tensor::from_vec(lcg(48, 1), (1, 8, 6), &dev).unwrap();
+        let a = Tensor::from_vec(lcg(64, 2), (1, 8, 8), &dev).unwrap();
+        let run = |style: usize| {
+            let mut oh = vec![0f32; 8];
+            oh[style] = 1.0;
+            let oh = Tensor::from_vec(oh, (1, 8), &dev).unwrap();
+            m.forward(&x, &[40], &a, &oh)
+                .unwrap()
+                .squeeze(0)
+                .unwrap()
+                .to_vec2::<f32>()
+                .unwrap()
+        };
+        let (p, q) = (run(0), run(5));
+        p.iter()
+            .zip(&q)
+            .map(|(p, q)| p.iter().zip(q).map(|(p, q)| p - q).collect())
+            .collect()
+    }
+
+    #[test]
+    fn a_style_at_the_output_only_offsets_and_at_the_input_reshapes_the_motion() {
+        // Official placement: the style is added before the affine output layer, so two styles
+        // differ by the same vector on every frame.
+        let d = style_difference(false);
+        let spread = |d: &[Vec<f32>]| {
+            (0..d[0].len())
+                .map(|c| {
+                    let col: Vec<f32> = d.iter().map(|r| r[c]).collect();
+                    let hi = col.iter().cloned().fold(f32::MIN, f32::max);
+                    let lo = col.iter().cloned().fold(f32::MAX, f32::min);
+                    hi - lo
+                })
+                .fold(0f32, f32::max)
+        };
+        let scale = d.iter().flatten().map(|v| v.abs()).fold(0f32, f32::max);
+        assert!(scale > 1e-4, "the style must change the output");
+        assert!(spread(&d) < 1e-5 * scale.max(1.0), "spread {}", spread(&d));
+        // With `style_input` the difference varies with the frame's content.
+        let d = style_difference(true);
+        let scale = d.iter().flatten().map(|v| v.abs()).fold(0f32, f32::max);
+        assert!(
+            spread(&d) > 0.05 * scale,
+            "spread {} of {scale}",
+            spread(&d)
+        );
+    }
+
+    #[test]
+    fn a_config_that_disagrees_about_the_input_style_is_refused() {
+        let mut cfg = official_size_face_config(&[1, 2]);
+        (cfg.in_channel, cfg.out_channel, cfg.ch, cfg.audio_dim) = (6, 6, 8, 16);
+        cfg.style_input = true;
+        let w = WeightMap::new(random_face_checkpoint(&cfg, 1).unwrap());
+        cfg.style_input = false;
+        let e = cfg.cross_check(&w).unwrap_err().to_string();
+        assert!(e.contains("style_input"), "{e}");
+        // A strict load refuses the tensor the configuration does not explain.
+        assert!(FaceUnet::load(&cfg, &w, &Device::Cpu).is_err());
+    }
+
+    /// Largest difference over the first 16 frames between a 64-frame input and its first 32
+    /// frames, through a two-level face model.
+    fn window_length_effect(aligned_audio: bool) -> f32 {
+        let mut cfg = official_size_face_config(&[1, 2, 4]);
+        (cfg.in_channel, cfg.out_channel, cfg.ch, cfg.audio_dim) = (6, 6, 8, 16);
+        cfg.aligned_audio = aligned_audio;
+        let w = WeightMap::new(random_face_checkpoint(&cfg, 3).unwrap());
+        let m = FaceUnet::load(&cfg, &w, &Device::Cpu).unwrap();
+        let dev = Device::Cpu;
+        let x = Tensor::from_vec(lcg(64 * 6, 5), (1, 64, 6), &dev).unwrap();
+        let a = Tensor::from_vec(lcg(64 * 8, 6), (1, 64, 8), &dev).unwrap();
+        let oh = Tensor::from_vec(vec![1f32, 0., 0., 0., 0., 0., 0., 0.], (1, 8), &dev).unwrap();
+        let run = |n: usize| {
+            let y = m
+                .forward(
+                    &x.narrow(1, 0, n).unwrap(),
+                    &[30],
+                    &a.narrow(1, 0, n).unwrap(),
+                    &oh,
+                )
+                .unwrap();
+            y.narrow(1, 0, 16)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        };
+        let (long, short) = (run(64), run(32));
+        long.iter()
+            .zip(&short)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0f32, f32::max)
+    }
+
+    #[test]
+    fn aligned_audio_makes_the_face_independent_of_the_window_length() {
+        // Row-major (official): the lower levels read audio from T/2 and T/4 frames away, so
+        // the same frames come out differently in a longer window.
+        assert!(window_length_effect(false) > 1e-3);
+        // Aligned: frames far from the window's end do not depend on its length.
+        assert!(
+            window_length_effect(true) < 1e-5,
+            "{}",
+            window_length_effect(true)
+        );
     }
 }

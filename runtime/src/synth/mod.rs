@@ -156,7 +156,7 @@ impl Holistic {
                     .max((1 << hu.config().levels()) * hu.config().padding_type.min_frames());
                 let (diffusion, noise) = diffusion_of(&hm, "head")?;
                 Some(Head {
-                    unet: hu,
+                    unet: *hu,
                     sampler: Sampler::new(&diffusion, &opts.sampling)?,
                     diffusion,
                     noise,
@@ -196,7 +196,7 @@ impl Holistic {
         opts.head = with_head;
         Ok(Self {
             face: Face {
-                unet,
+                unet: *unet,
                 w2v,
                 diffusion: face_diffusion,
                 sampler,

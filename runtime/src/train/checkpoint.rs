@@ -154,6 +154,15 @@ fn face_specs(cfg: &FaceUnetConfig) -> Result<Specs> {
         false,
         false,
     );
+    if cfg.style_input {
+        s.linear(
+            "encoder.style_embed",
+            ch,
+            cfg.num_identity_classes,
+            false,
+            false,
+        );
+    }
     s.linear("decoder.out_embed", cfg.out_channel, ch, true, false);
     s.linear("audio_feature_map", ch, cfg.audio_dim, true, false);
     Ok(s)

@@ -73,6 +73,12 @@ pub struct TrainConfig {
     pub augmented: bool,
     /// At most this many train clips (0 = all); the first ones of the manifest.
     pub max_clips: usize,
+    /// Face style one-hot also at the input ([`FaceUnetConfig::style_input`]).
+    #[serde(default)]
+    pub style_input: bool,
+    /// Frame-aligned audio at the face's lower levels ([`FaceUnetConfig::aligned_audio`]).
+    #[serde(default)]
+    pub aligned_audio: bool,
 }
 
 impl Default for TrainConfig {
@@ -100,6 +106,8 @@ impl Default for TrainConfig {
             val_every: 250,
             augmented: true,
             max_clips: 0,
+            style_input: false,
+            aligned_audio: false,
         }
     }
 }
@@ -745,6 +753,8 @@ pub fn face_config(prep: &Prepared, cfg: &TrainConfig) -> FaceUnetConfig {
         padding_type: PaddingMode::Reflect,
         num_identity_classes: prep.num_styles,
         audio_dim: prep.hidden,
+        style_input: cfg.style_input,
+        aligned_audio: cfg.aligned_audio,
     }
 }
 
@@ -1272,7 +1282,11 @@ pub struct FinetuneConfig {
 }
 
 /// Tensors personalisation trains; everything else stays as it was.
-pub const FINETUNE_PREFIXES: [&str; 2] = ["decoder.style_map.", "decoder.out_embed."];
+pub const FINETUNE_PREFIXES: [&str; 3] = [
+    "decoder.style_map.",
+    "encoder.style_embed.",
+    "decoder.out_embed.",
+];
 
 /// `facecast finetune`: a trained bundle → a personalised bundle in `out`.
 pub fn finetune(
