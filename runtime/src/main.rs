@@ -34,7 +34,7 @@ enum Command {
     Convert(cli::convert::ConvertArgs),
     /// Train the face and head models on a facecast dataset (see DATASET.md) into a model folder.
     Train(cli::train::TrainArgs),
-    /// Personalise a trained model on a short target dataset (style map and output layer only).
+    /// Personalise a trained model on a short target dataset (style maps and output layer only).
     Finetune(cli::train::FinetuneArgs),
     /// Pre-train the small Wav2Vec2 audio encoder on a dataset with phoneme timings.
     TrainEncoder(cli::train_encoder::TrainEncoderArgs),

@@ -1,5 +1,5 @@
 //! `facecast train` (face and head denoisers on a facecast dataset → a model folder) and
-//! `facecast finetune` (personalise a trained model's style map and output layer).
+//! `facecast finetune` (personalise a trained model's style maps and output layer).
 
 use std::path::PathBuf;
 

@@ -1281,7 +1281,8 @@ pub struct FinetuneConfig {
     pub cond_drop: f64,
 }
 
-/// Tensors personalisation trains; everything else stays as it was.
+/// Tensors personalisation trains (the authors': the style map and the output layer; with
+/// `style_input`, the input style embedding too); everything else stays as it was.
 pub const FINETUNE_PREFIXES: [&str; 3] = [
     "decoder.style_map.",
     "encoder.style_embed.",
@@ -1444,7 +1445,7 @@ pub fn finetune(
             .map(|(hc, ht, m, s, hd)| (hc, ht.clone(), *m, *s, hd.clone())),
         fc.identity,
         format!(
-            "{} personalised on {} (identity {}, {} steps of style_map and out_embed)",
+            "{} personalised on {} (identity {}, {} steps of the style maps and out_embed)",
             b.description,
             data.display(),
             fc.identity,
