@@ -313,18 +313,14 @@ impl FaceUnet {
             w,
             dev,
         )?;
-        let style_embed = if cfg.style_input {
-            Some(FrameLinear::load(
-                "encoder.style_embed",
-                cfg.num_identity_classes,
-                ch,
-                false,
-                w,
-                dev,
-            )?)
-        } else {
-            None
-        };
+        let style_embed = FrameLinear::load_style(
+            cfg.style_input,
+            "encoder.style_embed",
+            cfg.num_identity_classes,
+            ch,
+            w,
+            dev,
+        )?;
         let out_embed = FrameLinear::load("decoder.out_embed", ch, cfg.out_channel, true, w, dev)?;
         let audio_feature_map =
             FrameLinear::load("audio_feature_map", cfg.audio_dim, ch, true, w, dev)?;

@@ -276,18 +276,14 @@ impl HeadUnet {
                 dev,
             )?);
         }
-        let style_map = if cfg.use_identity {
-            Some(FrameLinear::load(
-                "decoder.style_map",
-                cfg.num_identity_classes,
-                ch,
-                false,
-                w,
-                dev,
-            )?)
-        } else {
-            None
-        };
+        let style_map = FrameLinear::load_style(
+            cfg.use_identity,
+            "decoder.style_map",
+            cfg.num_identity_classes,
+            ch,
+            w,
+            dev,
+        )?;
         let out_embed = FrameLinear::load(
             HeadUnetConfig::out_prefix(cfg.final_activation.is_some()),
             ch,

@@ -686,6 +686,20 @@ impl FrameLinear {
         Self::build(weight, bias, c_in, c_out)
     }
 
+    /// A style map (`Linear(classes → ch)`, no bias) when the configuration has one.
+    pub fn load_style(
+        present: bool,
+        prefix: &str,
+        classes: usize,
+        ch: usize,
+        w: &WeightMap,
+        dev: &Device,
+    ) -> Result<Option<Self>> {
+        present
+            .then(|| Self::load(prefix, classes, ch, false, w, dev))
+            .transpose()
+    }
+
     /// From a 1×1 Conv1d weight `[out, in, 1]`: same map, applied per frame.
     pub fn load_conv1x1(
         prefix: &str,
