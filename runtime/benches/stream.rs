@@ -84,6 +84,8 @@ fn official_bundle(dir: &Path) -> PathBuf {
         identity: 0,
         guidance: 0.5,
         description: "random weights at the official size (stream benchmark)".into(),
+        // The presets' own windows, as a bundle made by `facecast bundle` without the option.
+        stream_window: None,
     };
     let path = dir.join("holistic.json");
     bundle.write(&path).unwrap();

@@ -96,6 +96,7 @@ fn bundle(dir: &Path, with_head: bool) -> PathBuf {
         identity: 2,
         guidance: 0.5,
         description: "fixture models with random weights".into(),
+        stream_window: None,
     };
     let p = dir.join("holistic.json");
     b.write(&p).unwrap();
@@ -237,6 +238,34 @@ fn streaming_keeps_context_frames_and_sends_every_frame() {
     );
     let idx: Vec<u64> = rec.recording().frames().iter().map(|f| f.index()).collect();
     assert_eq!(idx, (0..66).collect::<Vec<_>>());
+}
+
+#[test]
+fn a_bundle_stream_window_lengthens_the_context_not_the_latency() {
+    let dir = tmp("stream-window");
+    let path = bundle(&dir, true);
+    let mut b = Bundle::read(&path).unwrap();
+    b.stream_window = Some(30);
+    b.write(&path).unwrap();
+    let synth = Holistic::load(&path, opts(1)).unwrap();
+    assert_eq!(
+        synth.min_window(),
+        32,
+        "30 rounded up to the models' multiple"
+    );
+    let model = StreamingSynth::new(synth, FeatureOptions::default()).unwrap();
+    let plan = WindowPlan::from_preset(Preset::Balanced, model.frame_multiple()).unwrap();
+    let sched = Scheduler::new(model, plan).unwrap();
+    let p = sched.plan();
+    assert_eq!((p.hop, p.lookahead), (plan.hop, plan.lookahead));
+    assert_eq!(p.context + p.hop + p.lookahead, 32);
+    // Out-of-range values are refused with the field named.
+    for bad in [0, 1, 100_000] {
+        b.stream_window = Some(bad);
+        b.write(&path).unwrap();
+        let e = Holistic::load(&path, opts(1)).err().unwrap().to_string();
+        assert!(e.contains("stream_window"), "{e}");
+    }
 }
 
 /// `--precision bf16`: the same seed renders nearly the same motion with the encoder and the

@@ -37,6 +37,10 @@ pub struct BundleArgs {
     /// Default guidance scale.
     #[arg(long, default_value_t = 0.5)]
     pub guidance: f64,
+    /// Shortest streaming window, frames: presets with shorter windows get more context (e.g.
+    /// 30, the official face's training window: its output depends on the window length).
+    #[arg(long)]
+    pub stream_window: Option<usize>,
     /// Output file.
     #[arg(long, short)]
     pub out: PathBuf,
@@ -131,6 +135,7 @@ pub fn run(a: BundleArgs) -> Result<()> {
         identity: a.identity,
         guidance: a.guidance,
         description: String::new(),
+        stream_window: a.stream_window,
     };
     b.write(out)?;
     let check = Holistic::load(

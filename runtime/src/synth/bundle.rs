@@ -25,6 +25,8 @@ use crate::{Error, Result};
 
 pub const BUNDLE_FORMAT: &str = "facecast-holistic";
 pub const BUNDLE_VERSION: u32 = 1;
+/// Longest `stream_window` a bundle may ask for (10 s at 30 fps).
+pub const MAX_STREAM_WINDOW: usize = 300;
 
 /// The authors' HDTF head-pose statistics: model space = (pose − mean) / std.
 pub const HDTF_HEAD_MEAN: [f32; 3] = [-0.058_550_13, -0.002_828_8, -0.019_640_26];
@@ -68,6 +70,12 @@ pub struct Bundle {
     /// Free text: where the weights came from, how they were trained.
     #[serde(default)]
     pub description: String,
+    /// Shortest window the streaming engine runs the models on, frames: its preset windows
+    /// grow their context to it (compute, not latency). The face's training window is the
+    /// natural value: the official face reshapes its audio row-major at its lower levels, so
+    /// its output depends on the window length, and it is best at the length it learned.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stream_window: Option<usize>,
 }
 
 impl Bundle {
@@ -94,6 +102,14 @@ impl Bundle {
                 path: path.into(),
                 message: "`head`, `head_mean` and `head_std` must be given together".into(),
             });
+        }
+        if let Some(w) = b.stream_window {
+            if !(2..=MAX_STREAM_WINDOW).contains(&w) {
+                return Err(Error::File {
+                    path: path.into(),
+                    message: format!("stream_window {w} must be 2 to {MAX_STREAM_WINDOW} frames"),
+                });
+            }
         }
         if let Some(s) = b.head_std {
             if s.iter().any(|v| !(v.is_finite() && *v > 0.0)) {

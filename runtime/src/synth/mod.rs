@@ -208,7 +208,11 @@ impl Holistic {
             layout,
             opts,
             multiple,
-            min_window: min_window.div_ceil(multiple) * multiple,
+            // The bundle's streaming window, where it asks for more than the padding needs.
+            min_window: min_window
+                .max(b.stream_window.unwrap_or(0))
+                .div_ceil(multiple)
+                * multiple,
             dev,
         })
     }
@@ -227,7 +231,8 @@ impl Holistic {
         self.multiple
     }
 
-    /// Shortest window the models accept (a multiple of [`Self::frame_multiple`]).
+    /// Shortest window the models accept, or the bundle's `stream_window` where longer (a
+    /// multiple of [`Self::frame_multiple`]).
     pub fn min_window(&self) -> usize {
         self.min_window
     }

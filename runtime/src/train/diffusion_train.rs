@@ -1129,6 +1129,7 @@ pub fn write_model(
     face_template: &[f32],
     head: Option<HeadPart>,
     identity: usize,
+    stream_window: Option<usize>,
     description: String,
 ) -> Result<PathBuf> {
     let mk = |p: PathBuf| -> Result<PathBuf> {
@@ -1179,6 +1180,7 @@ pub fn write_model(
         identity,
         guidance: 1.0,
         description,
+        stream_window,
     };
     if let Some((hc, ht, mean, std, hd)) = head {
         let head_dir = mk(out.join("head"))?;
@@ -1252,6 +1254,9 @@ pub fn train_model(
         &prep.face_template,
         head,
         0,
+        // The presets' windows: a `stream_window` of 30 streams closer to offline but delays the
+        // first frames (models/default/TRAINING.md).
+        None,
         format!(
             "trained by facecast train on {} ({} face steps, {} head steps, seed {})",
             data.display(),
@@ -1444,6 +1449,7 @@ pub fn finetune(
         head.as_ref()
             .map(|(hc, ht, m, s, hd)| (hc, ht.clone(), *m, *s, hd.clone())),
         fc.identity,
+        b.stream_window,
         format!(
             "{} personalised on {} (identity {}, {} steps of the style maps and out_embed)",
             b.description,
