@@ -38,7 +38,8 @@ pub struct BundleArgs {
     #[arg(long, default_value_t = 0.5)]
     pub guidance: f64,
     /// Shortest streaming window, frames: presets with shorter windows get more context (e.g.
-    /// 30, the official face's training window: its output depends on the window length).
+    /// 30, the official face's training window: its output depends on the window length). The
+    /// first frames of a stream then wait for this much audio.
     #[arg(long)]
     pub stream_window: Option<usize>,
     /// Output file.

@@ -143,6 +143,15 @@ mod tests {
         HeadUnet::load(&head, &w, &Device::Cpu).unwrap();
     }
 
+    /// The model's output `(T, C)` for batch-1 inputs, at step `t`, in style `style` of 8.
+    fn frames_out(m: &FaceUnet, x: &Tensor, a: &Tensor, t: usize, style: usize) -> Vec<Vec<f32>> {
+        let mut oh = vec![0f32; 8];
+        oh[style] = 1.0;
+        let oh = Tensor::from_vec(oh, (1, 8), x.device()).unwrap();
+        let y = m.forward(x, &[t], a, &oh).unwrap();
+        y.squeeze(0).unwrap().to_vec2::<f32>().unwrap()
+    }
+
     /// Output difference between style 0 and style 5 over the frames of one random input.
     fn style_difference(style_input: bool) -> Vec<Vec<f32>> {
         let mut cfg = official_size_face_config(&[1, 2]);
@@ -165,18 +174,7 @@ mod tests {
         let dev = Device::Cpu;
         let x = Tensor::from_vec(lcg(48, 1), (1, 8, 6), &dev).unwrap();
         let a = Tensor::from_vec(lcg(64, 2), (1, 8, 8), &dev).unwrap();
-        let run = |style: usize| {
-            let mut oh = vec![0f32; 8];
-            oh[style] = 1.0;
-            let oh = Tensor::from_vec(oh, (1, 8), &dev).unwrap();
-            m.forward(&x, &[40], &a, &oh)
-                .unwrap()
-                .squeeze(0)
-                .unwrap()
-                .to_vec2::<f32>()
-                .unwrap()
-        };
-        let (p, q) = (run(0), run(5));
+        let (p, q) = (frames_out(&m, &x, &a, 40, 0), frames_out(&m, &x, &a, 40, 5));
         p.iter()
             .zip(&q)
             .map(|(p, q)| p.iter().zip(q).map(|(p, q)| p - q).collect())
@@ -235,22 +233,9 @@ mod tests {
         let dev = Device::Cpu;
         let x = Tensor::from_vec(lcg(64 * 6, 5), (1, 64, 6), &dev).unwrap();
         let a = Tensor::from_vec(lcg(64 * 8, 6), (1, 64, 8), &dev).unwrap();
-        let oh = Tensor::from_vec(vec![1f32, 0., 0., 0., 0., 0., 0., 0.], (1, 8), &dev).unwrap();
         let run = |n: usize| {
-            let y = m
-                .forward(
-                    &x.narrow(1, 0, n).unwrap(),
-                    &[30],
-                    &a.narrow(1, 0, n).unwrap(),
-                    &oh,
-                )
-                .unwrap();
-            y.narrow(1, 0, 16)
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap()
+            let (x, a) = (x.narrow(1, 0, n).unwrap(), a.narrow(1, 0, n).unwrap());
+            frames_out(&m, &x, &a, 30, 0)[..16].concat()
         };
         let (long, short) = (run(64), run(32));
         long.iter()

@@ -228,26 +228,33 @@ fn render(
     samples: usize,
     guidance: Option<f64>,
 ) -> Result<()> {
-    let mut cmd = Command::new(&a.facecast);
-    cmd.arg("render")
-        .arg(&t.wav)
-        .arg("--out")
+    let mut cmd = facecast_on(a, "render", t, guidance);
+    cmd.arg("--out")
         .arg(out)
-        .arg("--model")
-        .arg(&a.model)
         .arg("--steps")
         .arg(steps)
-        .arg("--seed")
-        .arg(a.seed.to_string())
         .arg("--samples")
         .arg(samples.to_string());
+    run_facecast(a, cmd, "render", &t.id)
+}
+
+/// `facecast COMMAND` on the clip's audio with the model options every eval run shares: the
+/// model, the seed, the guidance (else the bundle's) and the clip's style.
+fn facecast_on(a: &EvalArgs, command: &str, t: &Target, guidance: Option<f64>) -> Command {
+    let mut cmd = Command::new(&a.facecast);
+    cmd.arg(command)
+        .arg(&t.wav)
+        .arg("--model")
+        .arg(&a.model)
+        .arg("--seed")
+        .arg(a.seed.to_string());
     if let Some(g) = guidance {
         cmd.arg("--guidance").arg(g.to_string());
     }
     if let Some(i) = t.identity {
         cmd.arg("--identity").arg(i.to_string());
     }
-    run_facecast(a, cmd, "render", &t.id)
+    cmd
 }
 
 /// Runs a `facecast` command built by the caller; its stderr is the error when it fails.
@@ -275,7 +282,7 @@ fn sample_path(out: &Path, i: usize) -> PathBuf {
 }
 
 /// One clip's ground truth, loaded once and scored against every animation made from it.
-pub struct Target {
+struct Target {
     id: String,
     wav: PathBuf,
     rows: Vec<Vec<f32>>,

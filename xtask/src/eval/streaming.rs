@@ -3,27 +3,20 @@
 //! thrown away, the preset's step count), scored with the offline metrics.
 
 use std::path::Path;
-use std::process::Command;
 
 use anyhow::Result;
 
 use super::{EvalArgs, Target};
 
 /// Streams the clip's audio through the engine and records what it sends to `out` (a `.json` recording).
-pub fn record(a: &EvalArgs, t: &Target, out: &Path) -> Result<()> {
-    let mut cmd = Command::new(&a.facecast);
-    cmd.arg("stream")
-        .arg(&t.wav)
-        .arg("--fast")
+pub(super) fn record(a: &EvalArgs, t: &Target, out: &Path) -> Result<()> {
+    let mut cmd = super::facecast_on(a, "stream", t, a.guidance);
+    cmd.arg("--fast")
         .arg("--quiet")
         .arg("--preset")
         .arg(&a.stream_preset)
         .arg("--record")
-        .arg(out)
-        .arg("--model")
-        .arg(&a.model)
-        .arg("--seed")
-        .arg(a.seed.to_string());
+        .arg(out);
     if a.stream_no_crossfade {
         cmd.arg("--no-crossfade");
     }
@@ -35,12 +28,6 @@ pub fn record(a: &EvalArgs, t: &Target, out: &Path) -> Result<()> {
     }
     if let Some(s) = &a.stream_steps {
         cmd.arg("--steps").arg(s);
-    }
-    if let Some(g) = a.guidance {
-        cmd.arg("--guidance").arg(g.to_string());
-    }
-    if let Some(i) = t.identity {
-        cmd.arg("--identity").arg(i.to_string());
     }
     super::run_facecast(a, cmd, "stream", &t.id)
 }
