@@ -249,9 +249,13 @@ fn a_bundle_stream_window_lengthens_the_context_not_the_latency() {
     b.write(&path).unwrap();
     let synth = Holistic::load(&path, opts(1)).unwrap();
     assert_eq!(
-        synth.min_window(),
+        synth.stream_window(),
         32,
         "30 rounded up to the models' multiple"
+    );
+    assert!(
+        synth.min_window() < 16,
+        "the padding's minimum is unchanged"
     );
     let model = StreamingSynth::new(synth, FeatureOptions::default()).unwrap();
     let plan = WindowPlan::from_preset(Preset::Balanced, model.frame_multiple()).unwrap();

@@ -45,6 +45,12 @@ pub trait WindowModel: Send {
     fn min_window(&self) -> usize {
         self.frame_multiple()
     }
+    /// Window the model streams best at, e.g. the length it was trained on (0: no preference).
+    /// Plans grow their context to it, but only as far as frames already sent allow: a stream
+    /// starts with the plan's own window, so this costs compute, not start-up latency.
+    fn stream_window(&self) -> usize {
+        0
+    }
     /// Audio before a window's first frame that the model wants to see (feature context).
     fn audio_context_samples(&self) -> u64 {
         0
@@ -73,6 +79,9 @@ pub struct Committed {
 pub struct Scheduler<M: WindowModel> {
     model: M,
     plan: WindowPlan,
+    /// The shortest window a stream runs: the first, until enough frames have been sent for the
+    /// plan's full context (see [`WindowModel::stream_window`]).
+    start_window: usize,
     layout: Arc<Layout>,
     channels: usize,
     history: Vec<f32>,
@@ -93,8 +102,10 @@ pub struct Scheduler<M: WindowModel> {
 }
 
 /// Checks `plan` against the model's window multiple and grows its context to the model's
-/// minimum window.
-fn fit_plan<M: WindowModel>(model: &M, mut plan: WindowPlan) -> Result<WindowPlan> {
+/// minimum window, then to its streaming window. Returns the grown plan and the window a stream
+/// starts with: the plan fitted to the minimum only, as the extra context the streaming window
+/// asks for does not exist until that many frames have been sent.
+fn fit_plan<M: WindowModel>(model: &M, mut plan: WindowPlan) -> Result<(WindowPlan, usize)> {
     let m = model.frame_multiple();
     if !plan.window().is_multiple_of(m) {
         return Err(Error::Config(format!(
@@ -102,23 +113,29 @@ fn fit_plan<M: WindowModel>(model: &M, mut plan: WindowPlan) -> Result<WindowPla
             plan.window()
         )));
     }
-    let min = model.min_window().div_ceil(m) * m;
-    if plan.window() < min {
-        plan.context += min - plan.window();
-    }
-    Ok(plan)
+    let grow = |plan: &mut WindowPlan, min: usize| {
+        let min = min.div_ceil(m) * m;
+        if plan.window() < min {
+            plan.context += min - plan.window();
+        }
+    };
+    grow(&mut plan, model.min_window());
+    let start = plan.window();
+    grow(&mut plan, model.stream_window());
+    Ok((plan, start))
 }
 
 impl<M: WindowModel> Scheduler<M> {
-    /// `plan`'s context grows when its window is shorter than the model's minimum
-    /// ([`Scheduler::plan`] tells the plan in use).
+    /// `plan`'s context grows when its window is shorter than the model's minimum or streaming
+    /// window ([`Scheduler::plan`] tells the plan in use).
     pub fn new(model: M, plan: WindowPlan) -> Result<Self> {
-        let plan = fit_plan(&model, plan)?;
+        let (plan, start_window) = fit_plan(&model, plan)?;
         let layout = model.layout();
         let channels = layout.len();
         Ok(Self {
             model,
             plan,
+            start_window,
             layout,
             channels,
             history: Vec::new(),
@@ -181,7 +198,7 @@ impl<M: WindowModel> Scheduler<M> {
 
     /// Changes the geometry between windows (adaptation). The new window must fit the model.
     pub fn set_plan(&mut self, plan: WindowPlan) -> Result<()> {
-        self.plan = fit_plan(&self.model, plan)?;
+        (self.plan, self.start_window) = fit_plan(&self.model, plan)?;
         Ok(())
     }
 
@@ -243,8 +260,13 @@ impl<M: WindowModel> Scheduler<M> {
         if end && self.emitted >= total_frames {
             return Ok(false);
         }
-        let w = self.plan.window();
         let ctx = self.plan.context.min(self.recent.len() / self.channels);
+        // Short of the plan's context (stream start, a plan with more context), the window
+        // shrinks to the context there is, but not below the start window: extra frames are
+        // committed. Always a multiple of the model's, as both bounds are.
+        let m = self.model.frame_multiple();
+        let w = ((ctx + self.plan.hop + self.plan.lookahead).div_ceil(m) * m)
+            .clamp(self.start_window, self.plan.window());
         let first = self.emitted - ctx as u64;
         let need = sample_of_frame(first + w as u64);
         if self.total_samples < need {
@@ -385,6 +407,7 @@ mod tests {
         context_ok: bool,
         last: std::collections::HashMap<u64, Vec<f32>>,
         min_window: usize,
+        stream_window: usize,
     }
 
     impl Probe {
@@ -397,6 +420,7 @@ mod tests {
                 context_ok: true,
                 last: Default::default(),
                 min_window: multiple,
+                stream_window: 0,
             }
         }
         fn value(audio: &[f32], audio_start: u64, frame: u64, c: usize) -> f32 {
@@ -418,6 +442,9 @@ mod tests {
         }
         fn min_window(&self) -> usize {
             self.min_window
+        }
+        fn stream_window(&self) -> usize {
+            self.stream_window
         }
         fn audio_context_samples(&self) -> u64 {
             self.audio_ctx
@@ -600,6 +627,55 @@ mod tests {
         for w in seen.windows(2).skip(1) {
             assert_eq!(w[1].0 - w[0].0, 4);
         }
+    }
+
+    #[test]
+    fn a_stream_window_grows_the_context_as_frames_are_sent() {
+        let plan = WindowPlan::new(10, 4, 2, 8).unwrap();
+        let mut probe = Probe::new(8);
+        probe.stream_window = 30; // rounded up to 32
+        let mut s = Scheduler::new(probe, plan).unwrap();
+        let p = s.plan();
+        assert_eq!((p.context, p.hop, p.lookahead, p.window()), (26, 4, 2, 32));
+        let mut first_at = None;
+        let audio = speechish(32_000);
+        let mut pushed = 0;
+        for b in audio.chunks(160) {
+            pushed += b.len();
+            s.push_audio(b, &mut |_| {
+                first_at.get_or_insert(pushed);
+            })
+            .unwrap();
+        }
+        // The first window is the plan's own (16 frames), so the first frame waits no longer
+        // than without a stream window: for the block that completes frame 16's audio.
+        assert_eq!(
+            first_at,
+            Some(sample_of_frame(16).div_ceil(160) as usize * 160)
+        );
+        let seen = &s.model.seen;
+        // Then the window takes in the frames sent (rounded up to the multiple, the surplus
+        // committed) until the context is full, and moves on by the hop.
+        assert_eq!(
+            &seen[..4],
+            &[(0, 16, 0), (0, 24, 14), (0, 32, 22), (4, 32, 26)]
+        );
+        for w in seen[3..].windows(2) {
+            assert_eq!((w[1].0 - w[0].0, w[1].1, w[1].2), (4, 32, 26));
+        }
+        assert!(s.model.context_ok);
+        // A new plan with more context ramps up the same way, from its own window.
+        s.set_plan(WindowPlan::new(20, 4, 0, 8).unwrap()).unwrap();
+        let before = s.model.seen.len();
+        s.push_audio(&speechish(8_000), &mut |_| {}).unwrap();
+        let (_, w, ctx) = s.model.seen[before];
+        assert_eq!(
+            (w, ctx),
+            (32, 26),
+            "the context there is, still under the new 28"
+        );
+        let (_, w, ctx) = *s.model.seen.last().unwrap();
+        assert_eq!((w, ctx), (32, 28));
     }
 
     #[test]

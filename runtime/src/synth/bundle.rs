@@ -70,12 +70,12 @@ pub struct Bundle {
     /// Free text: where the weights came from, how they were trained.
     #[serde(default)]
     pub description: String,
-    /// Shortest window the streaming engine runs the models on, frames: its preset windows
-    /// grow their context to it, keeping their hop and lookahead. That costs compute, and the
-    /// first window, with nothing to in-paint yet, waits for this much audio. The face's
-    /// training window is the natural value: the official face reshapes its audio row-major at
-    /// its lower levels, so its output depends on the window length, and it is best at the
-    /// length it learned.
+    /// Window the streaming engine runs the models on once a stream is under way, frames: its
+    /// preset windows grow their context to it, keeping their hop and lookahead. A stream starts
+    /// with the preset's own window and takes in the frames sent until the context is full, so
+    /// this costs compute, not start-up latency. The face's training window is the natural
+    /// value: the official face reshapes its audio row-major at its lower levels, so its output
+    /// depends on the window length, and it is best at the length it learned.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stream_window: Option<usize>,
 }

@@ -63,6 +63,7 @@ pub struct Holistic {
     opts: SynthOptions,
     multiple: usize,
     min_window: usize,
+    stream_window: usize,
     dev: Device,
 }
 
@@ -208,11 +209,8 @@ impl Holistic {
             layout,
             opts,
             multiple,
-            // The bundle's streaming window, where it asks for more than the padding needs.
-            min_window: min_window
-                .max(b.stream_window.unwrap_or(0))
-                .div_ceil(multiple)
-                * multiple,
+            min_window: min_window.div_ceil(multiple) * multiple,
+            stream_window: b.stream_window.unwrap_or(0).div_ceil(multiple) * multiple,
             dev,
         })
     }
@@ -231,10 +229,14 @@ impl Holistic {
         self.multiple
     }
 
-    /// Shortest window the models accept, or the bundle's `stream_window` where longer (a
-    /// multiple of [`Self::frame_multiple`]).
+    /// Shortest window the models accept (a multiple of [`Self::frame_multiple`]).
     pub fn min_window(&self) -> usize {
         self.min_window
+    }
+
+    /// The bundle's `stream_window` rounded up to [`Self::frame_multiple`]; 0 when it has none.
+    pub fn stream_window(&self) -> usize {
+        self.stream_window
     }
 
     pub fn wav2vec2(&self) -> &Wav2Vec2Model {

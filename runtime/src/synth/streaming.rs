@@ -148,6 +148,10 @@ impl WindowModel for StreamingSynth {
         self.synth.min_window()
     }
 
+    fn stream_window(&self) -> usize {
+        self.synth.stream_window()
+    }
+
     fn audio_context_samples(&self) -> u64 {
         // The stream keeps its own history; the engine need not resend old audio.
         0
