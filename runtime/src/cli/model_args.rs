@@ -9,7 +9,7 @@ use facecast_runtime::synth::{Holistic, SynthOptions};
 
 #[derive(Args, Debug, Clone)]
 pub struct ModelArgs {
-    /// Model bundle (`holistic.json`; see `facecast bundle`).
+    /// Model bundle: its `holistic.json`, or the folder holding it (see `facecast bundle`).
     #[arg(long, short = 'm')]
     pub model: Option<PathBuf>,
     /// Random seed of the diffusion noise.
@@ -83,7 +83,17 @@ impl ModelArgs {
     /// `--model`, else the default model of this source tree (`models/default/holistic.json`).
     pub fn bundle_path(&self) -> Result<PathBuf> {
         if let Some(p) = &self.model {
-            return Ok(p.clone());
+            if !p.is_dir() {
+                return Ok(p.clone());
+            }
+            let json = p.join("holistic.json");
+            if json.is_file() {
+                return Ok(json);
+            }
+            bail!(
+                "--model {}: a folder without holistic.json; pass a bundle's holistic.json or its folder",
+                p.display()
+            );
         }
         let default = default_model();
         if default.exists() {
@@ -136,5 +146,30 @@ mod tests {
         for bad in ["", "fast", "ddim", "ddim0", "0", "1,x"] {
             assert!(parse_steps(bad, 0.0).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn a_model_folder_means_its_holistic_json() {
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            m: ModelArgs,
+        }
+        let path = |arg: &std::path::Path| {
+            use clap::Parser;
+            Cli::parse_from(["t", "--model", arg.to_str().unwrap()])
+                .m
+                .bundle_path()
+        };
+        let dir = std::env::temp_dir().join(format!("facecast-model-arg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let e = path(&dir).unwrap_err().to_string();
+        assert!(e.contains("without holistic.json"), "{e}");
+        std::fs::write(dir.join("holistic.json"), "{}").unwrap();
+        assert_eq!(path(&dir).unwrap(), dir.join("holistic.json"));
+        // A file is taken as given (read and checked when loaded).
+        let other = dir.join("other.json");
+        assert_eq!(path(&other).unwrap(), other);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
