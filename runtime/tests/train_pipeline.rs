@@ -269,6 +269,49 @@ fn face_gradients_match_finite_differences() {
 }
 
 #[test]
+fn window_min_draws_each_steps_face_window_from_the_range() {
+    let cfg = TrainConfig {
+        window_min: 8,
+        ..tiny_cfg()
+    };
+    let (prep, _) = prepared("window-min", &cfg);
+    let dev = Device::Cpu;
+    let lens: Vec<usize> = (0..40)
+        .map(|step| {
+            let b = train_batch(&prep, &cfg, Part::Face, step, None, &dev).unwrap();
+            let (n, w, c) = b.x0.dims3().unwrap();
+            assert_eq!((n, c), (4, 55));
+            assert_eq!(b.hidden.dim(1).unwrap(), w, "audio as long as the motion");
+            w
+        })
+        .collect();
+    // Multiples of the face's 2 (two levels) from 8 to 30, and more than a few of them.
+    assert!(
+        lens.iter().all(|&w| (8..=30).contains(&w) && w % 2 == 0),
+        "{lens:?}"
+    );
+    let distinct: std::collections::BTreeSet<_> = lens.iter().collect();
+    assert!(distinct.len() >= 6, "{lens:?}");
+    assert!(lens.contains(&8) || lens.contains(&30), "{lens:?}");
+    // The same step draws the same window; the head keeps its own.
+    let again = train_batch(&prep, &cfg, Part::Face, 3, None, &dev).unwrap();
+    assert_eq!(again.x0.dim(1).unwrap(), lens[3]);
+    let head = train_batch(&prep, &cfg, Part::Head, 3, None, &dev).unwrap();
+    assert_eq!(head.x0.dim(1).unwrap(), 60);
+    // Bad ranges are refused with both lengths named.
+    for bad in [1, 7, 32] {
+        let e = TrainConfig {
+            window_min: bad,
+            ..tiny_cfg()
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains(&format!("{bad}")) && e.contains("30"), "{e}");
+    }
+}
+
+#[test]
 fn training_steps_overfit_a_fixed_batch() {
     let cfg = TrainConfig {
         cond_drop: 0.0,

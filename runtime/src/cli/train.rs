@@ -55,9 +55,14 @@ pub struct TrainArgs {
     /// Diffusion steps T (cosine schedule).
     #[arg(long, default_value_t = 500)]
     pub diffusion_steps: usize,
-    /// Face window, frames.
+    /// Face window, frames (the longest, with --window-min).
     #[arg(long, default_value_t = 30)]
     pub window: usize,
+    /// Shortest face window, frames: each step draws its window length from WINDOW-MIN to
+    /// WINDOW (facecast's option; the official face's output depends on the window length, and
+    /// the streaming presets run 8 to 32 frames).
+    #[arg(long)]
+    pub window_min: Option<usize>,
     /// Head window, frames.
     #[arg(long, default_value_t = 60)]
     pub head_window: usize,
@@ -110,6 +115,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         ch_multi: parse_multi("ch-multi", &a.ch_multi)?,
         head_ch_multi: parse_multi("head-ch-multi", &a.head_ch_multi)?,
         window: a.window,
+        window_min: a.window_min.unwrap_or(0),
         head_window: a.head_window,
         checkpoint_every: a.checkpoint_every,
         val_every: a.val_every,

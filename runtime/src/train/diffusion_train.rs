@@ -55,8 +55,14 @@ pub struct TrainConfig {
     pub ch: usize,
     pub ch_multi: Vec<usize>,
     pub head_ch_multi: Vec<usize>,
-    /// Face window (frames).
+    /// Face window (frames); the longest one where `window_min` is set.
     pub window: usize,
+    /// Shortest face window (frames; 0: every window is `window`). Each step then draws its
+    /// window length from the multiples of the face's frame multiple in `window_min..=window`,
+    /// as the official face's output depends on the window length (its row-major reshape) and
+    /// the streaming engine runs windows of 8 to 32 frames.
+    #[serde(default)]
+    pub window_min: usize,
     pub head_window: usize,
     /// Probability of zeroing a sample's audio features (classifier-free guidance).
     pub cond_drop: f64,
@@ -95,6 +101,7 @@ impl Default for TrainConfig {
             ch_multi: vec![1, 2],
             head_ch_multi: vec![1, 2],
             window: 30,
+            window_min: 0,
             head_window: 60,
             cond_drop: 0.1,
             vel_weight: 10.0,
@@ -138,6 +145,16 @@ impl TrainConfig {
             return bad(format!(
                 "face window {} must be a multiple of {f}",
                 self.window
+            ));
+        }
+        if self.window_min != 0
+            && (self.window_min < 2
+                || self.window_min > self.window
+                || !self.window_min.is_multiple_of(f))
+        {
+            return bad(format!(
+                "shortest face window {} must be a multiple of {f} from 2 to the window {}",
+                self.window_min, self.window
             ));
         }
         let f = 1usize << (self.head_ch_multi.len().max(1) - 1);
@@ -562,6 +579,10 @@ pub fn train_batch(
 ) -> Result<Batch> {
     let mut rng = step_rng(cfg.seed, part, step);
     let window = match part {
+        Part::Face if cfg.window_min > 0 => {
+            let f = 1usize << (cfg.ch_multi.len().max(1) - 1);
+            f * rng.random_range(cfg.window_min / f..=cfg.window / f)
+        }
         Part::Face => cfg.window,
         Part::Head => cfg.head_window,
     };
