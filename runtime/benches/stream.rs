@@ -23,7 +23,7 @@ use facecast_runtime::engine::metrics::seam_ratio;
 use facecast_runtime::engine::stream::{
     add_send_report, run, Pacing, Source, StreamOptions, StreamStats,
 };
-use facecast_runtime::engine::{Preset, Scheduler, WindowModel, WindowPlan};
+use facecast_runtime::engine::{Preset, Scheduler, WindowModel, WindowPlan, CROSSFADE_FRAMES};
 use facecast_runtime::models::manifest::convert_checkpoint;
 use facecast_runtime::models::random_unet::{
     official_size_face_config, official_size_head_config, random_face_checkpoint,
@@ -114,7 +114,7 @@ fn stream(
     bundle: &Path,
     preset: Preset,
     profile: Profile,
-    (crossfade, bf16): (bool, bool),
+    (crossfade, bf16): (usize, bool),
     audio: &[f32],
 ) -> Row {
     let b = Bundle::read(bundle).unwrap();
@@ -211,31 +211,39 @@ fn main() {
         "cnn/enc/motion"
     );
     // `--precision bf16` rows where the CPU has AMX (after their f32 baseline); the last rows are
-    // the baseline of the seam figures: the same runs without the cross-fade.
+    // the baselines of the seam figures: the same runs cross-faded over the whole lookahead, and
+    // without the cross-fade.
     let amx = facecast_runtime::kernels::amx::available();
+    let fade = CROSSFADE_FRAMES;
     let mut runs = vec![(
         "official size (random)",
         &official,
         Profile::Flame,
-        (true, false),
+        (fade, false),
     )];
     if amx {
         runs.push((
             "official size, bf16",
             &official,
             Profile::Flame,
-            (true, true),
+            (fade, true),
         ));
     }
-    runs.push(("embedded default", &default, Profile::Arkit, (true, false)));
+    runs.push(("embedded default", &default, Profile::Arkit, (fade, false)));
     if amx {
-        runs.push(("default, bf16", &default, Profile::Arkit, (true, true)));
+        runs.push(("default, bf16", &default, Profile::Arkit, (fade, true)));
     }
+    runs.push((
+        "default, fade over L",
+        &default,
+        Profile::Arkit,
+        (usize::MAX, false),
+    ));
     runs.push((
         "default, no crossfade",
         &default,
         Profile::Arkit,
-        (false, false),
+        (0, false),
     ));
     if !amx {
         println!("(no AMX-BF16 on this CPU: the bf16 encoder rows are not run)");

@@ -12,7 +12,7 @@ use facecast_protocol::osc::{OscConfig, Profile};
 use facecast_runtime::audio::live::{self, LiveOptions};
 use facecast_runtime::audio::{read_wav, to_mono, ChannelSelect};
 use facecast_runtime::engine::stream::{self, Pacing, Source, StreamOptions, StreamStats};
-use facecast_runtime::engine::{Preset, Scheduler, WindowModel, WindowPlan};
+use facecast_runtime::engine::{Preset, Scheduler, WindowModel, WindowPlan, CROSSFADE_FRAMES};
 use facecast_runtime::sink::{OscDestination, OscSender, Recorder};
 use facecast_runtime::synth::streaming::{FeatureOptions, StreamingSynth};
 
@@ -55,8 +55,11 @@ pub struct OutputArgs {
     /// Never reduce steps or lengthen hops when falling behind real time.
     #[arg(long)]
     pub no_adapt: bool,
-    /// Send each window's first new frames as generated, instead of cross-fading them from the
-    /// previous window's prediction (smoother seams; see the README).
+    /// Cross-fade each window's first N new frames from the previous window's prediction of
+    /// them (at most the lookahead): more gives smoother seams and fewer lip closures.
+    #[arg(long, default_value_t = CROSSFADE_FRAMES)]
+    pub crossfade_frames: usize,
+    /// Send each window's first new frames as generated (as --crossfade-frames 0).
     #[arg(long)]
     pub no_crossfade: bool,
     /// No status line.
@@ -184,7 +187,11 @@ fn run_engine(
         .chain(layout.clone(), Some(&m.bundle_path()?), m.seed)?;
     let layout = chain.output_layout().clone();
     let mut sched = Scheduler::new(model, plan)?;
-    sched.set_crossfade(!o.no_crossfade);
+    sched.set_crossfade(if o.no_crossfade {
+        0
+    } else {
+        o.crossfade_frames
+    });
     // The scheduler may lengthen the context to the models' shortest window.
     let plan = sched.plan();
     let dests = destinations(o)?;

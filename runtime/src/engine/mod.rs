@@ -6,4 +6,4 @@ pub mod scheduler;
 pub mod stream;
 
 pub use plan::{Preset, WindowPlan};
-pub use scheduler::{Committed, Scheduler, WindowModel, WindowRequest};
+pub use scheduler::{Committed, Scheduler, WindowModel, WindowRequest, CROSSFADE_FRAMES};

@@ -98,13 +98,19 @@ pub struct Scheduler<M: WindowModel> {
     /// The previous window's lookahead frames (generated, not sent), from frame `ahead_first`.
     ahead: Vec<f32>,
     ahead_first: u64,
-    crossfade: bool,
+    /// Longest cross-fade, frames (0: off); never more than the lookahead.
+    crossfade: usize,
 }
 
 /// Checks `plan` against the model's window multiple and grows its context to the model's
 /// minimum window, then to its streaming window. Returns the grown plan and the window a stream
 /// starts with: the plan fitted to the minimum only, as the extra context the streaming window
 /// asks for does not exist until that many frames have been sent.
+/// Default cross-fade length, frames ([`Scheduler::set_crossfade`]): on the default model's
+/// test split, balanced preset, fading over the whole lookahead (2 frames) lost 12 % of the
+/// offline lip closures and 1 frame 9 %, at seams of 0.94 and 1.12 (none: 6 %, 2.05).
+pub const CROSSFADE_FRAMES: usize = 1;
+
 fn fit_plan<M: WindowModel>(model: &M, mut plan: WindowPlan) -> Result<(WindowPlan, usize)> {
     let m = model.frame_multiple();
     if !plan.window().is_multiple_of(m) {
@@ -150,7 +156,7 @@ impl<M: WindowModel> Scheduler<M> {
             max_context_deviation: 0.0,
             ahead: Vec::new(),
             ahead_first: 0,
-            crossfade: true,
+            crossfade: CROSSFADE_FRAMES,
         })
     }
 
@@ -158,13 +164,16 @@ impl<M: WindowModel> Scheduler<M> {
         self.plan
     }
 
-    /// Cross-fade (on by default): the first new frames of a window are blended from the
+    /// Cross-fade over at most `frames` frames, never more than the lookahead (0: off;
+    /// [`CROSSFADE_FRAMES`] by default). A window's first new frames are blended from the
     /// previous window's lookahead prediction of them (continuous with what was sent) into the
-    /// new window's, linearly over the lookahead length, so a window's change of mind is spread
-    /// over L + 1 frames instead of landing as a jump at the boundary. Context frames are never
-    /// touched.
-    pub fn set_crossfade(&mut self, on: bool) {
-        self.crossfade = on;
+    /// new window's, linearly over n + 1 frames, so a window's change of mind does not land as
+    /// a jump at the boundary. Context frames are never touched. A longer fade gives smoother
+    /// seams but keeps more of the previous prediction, which had not heard the audio after
+    /// those frames (a lip closure it could not foresee); the default model's TRAINING.md
+    /// measures both.
+    pub fn set_crossfade(&mut self, frames: usize) {
+        self.crossfade = frames;
     }
 
     pub fn layout(&self) -> &Arc<Layout> {
@@ -307,7 +316,7 @@ impl<M: WindowModel> Scheduler<M> {
             *o = *c;
         }
 
-        if self.crossfade {
+        if self.crossfade > 0 {
             self.blend_with_previous_lookahead(first, ctx, commit);
         }
         for j in ctx..ctx + commit {
@@ -361,11 +370,11 @@ impl<M: WindowModel> Scheduler<M> {
         Ok(true)
     }
 
-    /// See [`Scheduler::set_crossfade`]. Frame `ahead_first + i` of `n` predicted ones gets
-    /// weight `(i + 1) / (n + 1)` for the new window.
+    /// See [`Scheduler::set_crossfade`]. Frame `ahead_first + i` of the first `n` predicted
+    /// ones gets weight `(i + 1) / (n + 1)` for the new window.
     fn blend_with_previous_lookahead(&mut self, first: u64, ctx: usize, commit: usize) {
         let ch = self.channels;
-        let n = self.ahead.len() / ch;
+        let n = (self.ahead.len() / ch).min(self.crossfade);
         for j in ctx..ctx + commit {
             let index = first + j as u64;
             if index < self.ahead_first || index >= self.ahead_first + n as u64 {
@@ -580,7 +589,7 @@ mod tests {
     #[test]
     fn crossfade_ramps_from_the_previous_lookahead() {
         let plan = WindowPlan::new(4, 3, 2, 1).unwrap();
-        let committed = |crossfade: bool| {
+        let committed = |crossfade: usize| {
             let model = Stepper {
                 layout: Arc::new(Layout::arkit()),
             };
@@ -591,9 +600,10 @@ mod tests {
                 .unwrap();
             got
         };
-        let plain = committed(false);
-        let faded = committed(true);
+        let plain = committed(0);
+        let faded = committed(usize::MAX);
         assert_eq!(plain.len(), faded.len());
+        assert_eq!(faded, committed(2), "no longer than the lookahead");
         // The first window (no context yet) commits 7 frames, later ones 3. Without: steps of
         // 1 at every boundary. With: window k's first frames go (k-1) + 1/3, (k-1) + 2/3, then
         // k (lookahead 2 -> weights 1/3, 2/3).
@@ -613,6 +623,21 @@ mod tests {
                 .fold(0f32, f32::max)
         };
         assert!(jump(&faded) < 0.34 && jump(&plain) == 1.0);
+        // Over one frame (the default): (k-1) + 1/2, then k.
+        let one = committed(1);
+        let mut want = vec![0f32; 7];
+        want.extend([0.5, 1., 1., 1.5, 2., 2.]);
+        assert_eq!(&one[..13], &want[..], "{:?}", &one[..13]);
+        let model = Stepper {
+            layout: Arc::new(Layout::arkit()),
+        };
+        assert_eq!(committed(CROSSFADE_FRAMES), {
+            let mut s = Scheduler::new(model, plan).unwrap();
+            let mut got = vec![];
+            s.push_audio(&speechish(16_000), &mut |c| got.push(c.frame.values()[0]))
+                .unwrap();
+            got
+        });
     }
 
     #[test]

@@ -84,6 +84,9 @@ pub struct EvalArgs {
     /// `facecast stream --no-crossfade`.
     #[arg(long)]
     pub stream_no_crossfade: bool,
+    /// `facecast stream --crossfade-frames` (default: facecast's).
+    #[arg(long, conflicts_with = "stream_no_crossfade")]
+    pub stream_crossfade_frames: Option<usize>,
     /// `facecast stream --lookahead` (default: the preset's).
     #[arg(long)]
     pub stream_lookahead: Option<usize>,
@@ -657,7 +660,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         json!({
             "preset": a.stream_preset,
             "steps": a.stream_steps.clone().unwrap_or_else(|| "the preset's".into()),
-            "crossfade": !a.stream_no_crossfade,
+            "crossfade_frames": if a.stream_no_crossfade { json!(0) } else { a.stream_crossfade_frames.map_or_else(|| json!("facecast's"), |n| json!(n)) },
             "lookahead": a.stream_lookahead.map_or_else(|| json!("the preset's"), |l| json!(l)),
             "encoder_context": a.stream_encoder_context.map_or_else(|| json!("facecast's"), |c| json!(c)),
             "frames": st.pred.len(),

@@ -20,6 +20,9 @@ pub(super) fn record(a: &EvalArgs, t: &Target, out: &Path) -> Result<()> {
     if a.stream_no_crossfade {
         cmd.arg("--no-crossfade");
     }
+    if let Some(n) = a.stream_crossfade_frames {
+        cmd.arg("--crossfade-frames").arg(n.to_string());
+    }
     if let Some(l) = a.stream_lookahead {
         cmd.arg("--lookahead").arg(l.to_string());
     }
