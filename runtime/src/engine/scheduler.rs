@@ -107,8 +107,8 @@ pub struct Scheduler<M: WindowModel> {
 /// starts with: the plan fitted to the minimum only, as the extra context the streaming window
 /// asks for does not exist until that many frames have been sent.
 /// Default cross-fade length, frames ([`Scheduler::set_crossfade`]): on the default model's
-/// test split, balanced preset, fading over the whole lookahead (2 frames) lost 12 % of the
-/// offline lip closures and 1 frame 9 %, at seams of 0.94 and 1.12 (none: 6 %, 2.05).
+/// test split, balanced preset, fading over the whole lookahead (2 frames) lost 13 % of the
+/// offline lip closures and 1 frame 8 %, at seams of 0.94 and 1.13 (none: 5 %, 2.09).
 pub const CROSSFADE_FRAMES: usize = 1;
 
 fn fit_plan<M: WindowModel>(model: &M, mut plan: WindowPlan) -> Result<(WindowPlan, usize)> {
