@@ -102,15 +102,15 @@ pub struct Scheduler<M: WindowModel> {
     crossfade: usize,
 }
 
-/// Checks `plan` against the model's window multiple and grows its context to the model's
-/// minimum window, then to its streaming window. Returns the grown plan and the window a stream
-/// starts with: the plan fitted to the minimum only, as the extra context the streaming window
-/// asks for does not exist until that many frames have been sent.
 /// Default cross-fade length, frames ([`Scheduler::set_crossfade`]): on the default model's
 /// test split, balanced preset, fading over the whole lookahead (2 frames) lost 13 % of the
 /// offline lip closures and 1 frame 8 %, at seams of 0.94 and 1.13 (none: 5 %, 2.09).
 pub const CROSSFADE_FRAMES: usize = 1;
 
+/// Checks `plan` against the model's window multiple and grows its context to the model's
+/// minimum window, then to its streaming window. Returns the grown plan and the window a stream
+/// starts with: the plan fitted to the minimum only, as the extra context the streaming window
+/// asks for does not exist until that many frames have been sent.
 fn fit_plan<M: WindowModel>(model: &M, mut plan: WindowPlan) -> Result<(WindowPlan, usize)> {
     let m = model.frame_multiple();
     if !plan.window().is_multiple_of(m) {

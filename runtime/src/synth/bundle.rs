@@ -74,8 +74,9 @@ pub struct Bundle {
     /// preset windows grow their context to it, keeping their hop and lookahead. A stream starts
     /// with the preset's own window and takes in the frames sent until the context is full, so
     /// this costs compute, not start-up latency. The face's training window is the natural
-    /// value: the official face reshapes its audio row-major at its lower levels, so its output
-    /// depends on the window length, and it is best at the length it learned.
+    /// value, as the official face reshapes its audio row-major at its lower levels, so its
+    /// output depends on the window length; the default model's TRAINING.md measures what it
+    /// changes.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stream_window: Option<usize>,
 }

@@ -140,7 +140,7 @@ impl TrainConfig {
                 return bad(format!("{n} {p} must be within [0, 1]"));
             }
         }
-        let f = 1usize << (self.ch_multi.len().max(1) - 1);
+        let f = self.face_multiple();
         if !self.window.is_multiple_of(f) {
             return bad(format!(
                 "face window {} must be a multiple of {f}",
@@ -165,6 +165,11 @@ impl TrainConfig {
             ));
         }
         Ok(())
+    }
+
+    /// Face windows must be multiples of this (2^levels of the face U-Net).
+    fn face_multiple(&self) -> usize {
+        1 << (self.ch_multi.len().max(1) - 1)
     }
 
     pub fn diffusion(&self, clip_denoised: bool) -> DiffusionConfig {
@@ -580,7 +585,7 @@ pub fn train_batch(
     let mut rng = step_rng(cfg.seed, part, step);
     let window = match part {
         Part::Face if cfg.window_min > 0 => {
-            let f = 1usize << (cfg.ch_multi.len().max(1) - 1);
+            let f = cfg.face_multiple();
             f * rng.random_range(cfg.window_min / f..=cfg.window / f)
         }
         Part::Face => cfg.window,
