@@ -1280,8 +1280,8 @@ pub fn train_model(
         &prep.face_template,
         head,
         0,
-        // The presets' windows: a `stream_window` of 30 streams closer to offline but delays the
-        // first frames (models/default/TRAINING.md).
+        // The presets' windows: a `stream_window` of 30 changed closures by a few bilabials
+        // for twice the motion work per window (models/default/TRAINING.md).
         None,
         format!(
             "trained by facecast train on {} ({} face steps, {} head steps, seed {})",
