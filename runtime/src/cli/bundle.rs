@@ -37,9 +37,9 @@ pub struct BundleArgs {
     /// Default guidance scale.
     #[arg(long, default_value_t = 0.5)]
     pub guidance: f64,
-    /// Shortest streaming window, frames: presets with shorter windows get more context (e.g.
-    /// 30, the official face's training window: its output depends on the window length). The
-    /// first frames of a stream then wait for this much audio.
+    /// Streaming window, frames: presets with shorter windows get more context once a stream
+    /// has sent that many frames (e.g. 30, the official face's training window: its output
+    /// depends on the window length). It costs compute per window, not start-up latency.
     #[arg(long)]
     pub stream_window: Option<usize>,
     /// Output file.

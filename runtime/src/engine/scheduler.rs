@@ -589,21 +589,24 @@ mod tests {
     #[test]
     fn crossfade_ramps_from_the_previous_lookahead() {
         let plan = WindowPlan::new(4, 3, 2, 1).unwrap();
-        let committed = |crossfade: usize| {
+        // `None`: the scheduler's default.
+        let committed = |crossfade: Option<usize>| {
             let model = Stepper {
                 layout: Arc::new(Layout::arkit()),
             };
             let mut s = Scheduler::new(model, plan).unwrap();
-            s.set_crossfade(crossfade);
+            if let Some(n) = crossfade {
+                s.set_crossfade(n);
+            }
             let mut got: Vec<f32> = vec![];
             s.push_audio(&speechish(16_000), &mut |c| got.push(c.frame.values()[0]))
                 .unwrap();
             got
         };
-        let plain = committed(0);
-        let faded = committed(usize::MAX);
+        let plain = committed(Some(0));
+        let faded = committed(Some(usize::MAX));
         assert_eq!(plain.len(), faded.len());
-        assert_eq!(faded, committed(2), "no longer than the lookahead");
+        assert_eq!(faded, committed(Some(2)), "no longer than the lookahead");
         // The first window (no context yet) commits 7 frames, later ones 3. Without: steps of
         // 1 at every boundary. With: window k's first frames go (k-1) + 1/3, (k-1) + 2/3, then
         // k (lookahead 2 -> weights 1/3, 2/3).
@@ -624,20 +627,11 @@ mod tests {
         };
         assert!(jump(&faded) < 0.34 && jump(&plain) == 1.0);
         // Over one frame (the default): (k-1) + 1/2, then k.
-        let one = committed(1);
+        let one = committed(Some(1));
         let mut want = vec![0f32; 7];
         want.extend([0.5, 1., 1., 1.5, 2., 2.]);
         assert_eq!(&one[..13], &want[..], "{:?}", &one[..13]);
-        let model = Stepper {
-            layout: Arc::new(Layout::arkit()),
-        };
-        assert_eq!(committed(CROSSFADE_FRAMES), {
-            let mut s = Scheduler::new(model, plan).unwrap();
-            let mut got = vec![];
-            s.push_audio(&speechish(16_000), &mut |c| got.push(c.frame.values()[0]))
-                .unwrap();
-            got
-        });
+        assert_eq!(committed(None), committed(Some(CROSSFADE_FRAMES)));
     }
 
     #[test]

@@ -108,6 +108,17 @@ pub struct EvalArgs {
     pub out: PathBuf,
 }
 
+impl EvalArgs {
+    /// The stream's cross-fade length as asked (`--stream-no-crossfade` is 0); `None`: facecast's.
+    fn stream_crossfade(&self) -> Option<usize> {
+        if self.stream_no_crossfade {
+            Some(0)
+        } else {
+            self.stream_crossfade_frames
+        }
+    }
+}
+
 struct Channels {
     jaw_open: usize,
     close: usize,
@@ -660,7 +671,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         json!({
             "preset": a.stream_preset,
             "steps": a.stream_steps.clone().unwrap_or_else(|| "the preset's".into()),
-            "crossfade_frames": if a.stream_no_crossfade { json!(0) } else { a.stream_crossfade_frames.map_or_else(|| json!("facecast's"), |n| json!(n)) },
+            "crossfade_frames": a.stream_crossfade().map_or_else(|| json!("facecast's"), |n| json!(n)),
             "lookahead": a.stream_lookahead.map_or_else(|| json!("the preset's"), |l| json!(l)),
             "encoder_context": a.stream_encoder_context.map_or_else(|| json!("facecast's"), |c| json!(c)),
             "frames": st.pred.len(),

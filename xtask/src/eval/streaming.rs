@@ -17,10 +17,7 @@ pub(super) fn record(a: &EvalArgs, t: &Target, out: &Path) -> Result<()> {
         .arg(&a.stream_preset)
         .arg("--record")
         .arg(out);
-    if a.stream_no_crossfade {
-        cmd.arg("--no-crossfade");
-    }
-    if let Some(n) = a.stream_crossfade_frames {
+    if let Some(n) = a.stream_crossfade() {
         cmd.arg("--crossfade-frames").arg(n.to_string());
     }
     if let Some(l) = a.stream_lookahead {
