@@ -61,7 +61,16 @@ fn tiny_corpus_is_complete_and_exact() {
         std::env::temp_dir().join(format!("facecast-corpus-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let run = Command::new(env!("CARGO_BIN_EXE_xtask"))
-        .args(["corpus", "--sentences", "3", "--seed", "7", "--out"])
+        .args([
+            "corpus",
+            "--sentences",
+            "3",
+            "--seed",
+            "7",
+            "--warp",
+            "2",
+            "--out",
+        ])
         .arg(&out)
         .output()
         .expect("running xtask");
@@ -89,9 +98,20 @@ fn tiny_corpus_is_complete_and_exact() {
     assert_eq!(count("train", false), 1);
     assert_eq!(
         count("train", true),
-        2,
-        "two augmented variants of the training clip"
+        4,
+        "two augmented and two voice-warped variants of the training clip"
     );
+    // The warped variants: a longer and a shorter vocal tract, each as long as its source.
+    let alphas: Vec<f64> = clips
+        .iter()
+        .filter(|c| c["augmentation"]["kind"] == "warp")
+        .map(|c| c["augmentation"]["alpha"].as_f64().unwrap())
+        .collect();
+    assert!(
+        alphas.len() == 2 && (0.85..0.95).contains(&alphas[0]) && (1.05..1.2).contains(&alphas[1]),
+        "{alphas:?}"
+    );
+    assert_eq!(m["generator"]["warp"], 2);
     assert_eq!(count("validation", false), 1);
     assert_eq!(count("test", false), 1);
     assert_eq!(count("test_voice", false), 1);

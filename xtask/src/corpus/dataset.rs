@@ -44,6 +44,8 @@ const SALT_SENTENCES: u64 = 1;
 const SALT_SPLIT: u64 = 2;
 const SALT_VOICE: u64 = 3;
 const SALT_CLIP: u64 = 4;
+/// The warp draws have their own stream, so `--warp` leaves every other clip and variant as it was.
+const SALT_WARP: u64 = 5;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -571,10 +573,15 @@ fn make_clip(
         source: None,
     };
     let mut entries = vec![entry.clone()];
-    if plan.split == Split::Train && args.augment > 0 {
+    if plan.split == Split::Train && (args.augment > 0 || args.warp > 0) {
         let kinds = augment::plan(&mut rng);
-        for j in 0..args.augment {
-            let kind = &kinds[(plan.sentence * args.augment + j) % kinds.len()];
+        let rotation =
+            (0..args.augment).map(|j| &kinds[(plan.sentence * args.augment + j) % kinds.len()]);
+        let warps = augment::warp_plan(
+            args.warp,
+            &mut Rng::derive(args.seed, SALT_WARP, plan.index as u64),
+        );
+        for kind in rotation.chain(&warps) {
             let (y, applied) = augment::apply(&samples, kind, &mut rng);
             let id = format!("{}-{}", plan.id, applied.tag());
             let rel = format!("clips/{id}.wav");
@@ -783,6 +790,7 @@ pub fn build(args: &CorpusArgs) -> Result<String> {
             "seed": args.seed,
             "sentences": args.sentences,
             "augment": args.augment,
+            "warp": args.warp,
             "holdout_share": args.holdout_share,
             "noisy_test": args.noisy_test,
             "jaw_rad_per_open": JAW_RAD_PER_OPEN,

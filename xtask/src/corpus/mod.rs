@@ -39,6 +39,12 @@ pub struct CorpusArgs {
     /// reverb, gain), chosen in rotation.
     #[arg(long, default_value_t = 2)]
     pub augment: usize,
+    /// Voice-warped variants per training clip (0–4), on top of --augment: the clean clip with
+    /// its vocal tract made longer (α 0.85–0.95), shorter (1.05–1.2), much longer (0.78–0.85) and
+    /// much shorter (1.2–1.28), in that order, pitch moving with it (VTLP). They stand in for
+    /// speakers the synthesizers do not have.
+    #[arg(long, default_value_t = 0)]
+    pub warp: usize,
     /// Voices held out of train/validation/test (the `test_voice` split), as `festival:NAME`,
     /// `espeak:ACCENT` (all its variants) or `espeak:ACCENT+VARIANT`. Repeat the option for
     /// more than one.
@@ -75,6 +81,13 @@ pub fn run(args: &CorpusArgs) -> Result<()> {
             args.augment
         );
     }
+    if args.warp > augment::WARP_RANGES.len() {
+        bail!(
+            "--warp is {}, at most {} (the warp ranges)",
+            args.warp,
+            augment::WARP_RANGES.len()
+        );
+    }
     if !(0.0..0.5).contains(&args.holdout_share) {
         bail!(
             "--holdout-share is {}, expected 0 ≤ x < 0.5",
@@ -98,6 +111,7 @@ mod tests {
             out: std::env::temp_dir().join("facecast-corpus-args-unused"),
             sentences: 3,
             augment: 2,
+            warp: 0,
             held_out: vec![],
             holdout_share: 0.1,
             words: PathBuf::from("/nonexistent/words"),
@@ -111,9 +125,10 @@ mod tests {
     #[test]
     fn bad_options_are_named_in_the_error() {
         type Change = fn(&mut CorpusArgs);
-        let cases: [(Change, &str); 4] = [
+        let cases: [(Change, &str); 5] = [
             (|a| a.sentences = 0, "--sentences"),
             (|a| a.augment = 5, "--augment"),
+            (|a| a.warp = 5, "--warp"),
             (|a| a.holdout_share = 0.7, "--holdout-share"),
             (|a| a.jobs = 0, "--jobs"),
         ];
