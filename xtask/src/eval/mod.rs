@@ -354,6 +354,19 @@ struct Closure {
     closed_target: usize,
     other_frames: usize,
     other_closed_model: usize,
+    /// Frames away from P/B/M where the target's lips are open, and of them those the model closes.
+    target_open_frames: usize,
+    false_closed_model: usize,
+}
+
+impl Closure {
+    fn closed_share_elsewhere(&self) -> f64 {
+        self.other_closed_model as f64 / self.other_frames.max(1) as f64
+    }
+
+    fn false_closure_share(&self) -> f64 {
+        self.false_closed_model as f64 / self.target_open_frames.max(1) as f64
+    }
 }
 
 /// jawOpen and lip-closure sums over a split, for one way of making the animation.
@@ -419,8 +432,15 @@ impl LipScores {
             }
         }
         for k in (0..frames).filter(|&k| !bilabial[k]) {
+            let model_closed = lip_gap(&prow[k], &pc) < closed_below;
             cl.other_frames += 1;
-            cl.other_closed_model += (lip_gap(&prow[k], &pc) < closed_below) as usize;
+            cl.other_closed_model += model_closed as usize;
+            // Pauses and some consonants close the target's lips too; only where the target is
+            // open is a closed model a false closure.
+            if lip_gap(&t.rows[k], &t.ch) >= closed_below {
+                cl.target_open_frames += 1;
+                cl.false_closed_model += model_closed as usize;
+            }
         }
         Ok(frames)
     }
@@ -677,7 +697,8 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             "frames": st.pred.len(),
             "jaw_open_pearson": {"streaming": st.jaw_pearson(), "offline": off.jaw_pearson(), "relative_difference": jaw, "within_10_percent": within(jaw)},
             "closure_recall": {"streaming": st.recall(), "offline": off.recall(), "relative_difference": rec, "within_10_percent": within(rec)},
-            "closed_share_elsewhere": {"streaming": st.closure.other_closed_model as f64 / st.closure.other_frames.max(1) as f64},
+            "closed_share_elsewhere": {"streaming": st.closure.closed_share_elsewhere(), "offline": off.closure.closed_share_elsewhere()},
+            "false_closure_share": {"streaming": st.closure.false_closure_share(), "offline": off.closure.false_closure_share()},
             "head_ba": {"streaming": st_beats.model_ba(), "offline": off_beats.model_ba(), "relative_difference": ba, "within_10_percent": within(ba)},
             "offline_at_stream_steps": reference,
         })
@@ -719,7 +740,9 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             "bilabials": cl.events,
             "model_recall": off.recall(),
             "target_recall": cl.closed_target as f64 / cl.events.max(1) as f64,
-            "model_closed_share_elsewhere": cl.other_closed_model as f64 / cl.other_frames.max(1) as f64,
+            "model_closed_share_elsewhere": cl.closed_share_elsewhere(),
+            "target_closed_share_elsewhere": 1.0 - cl.target_open_frames as f64 / cl.other_frames.max(1) as f64,
+            "model_false_closure_share": cl.false_closure_share(),
         },
         "head": {
             "model_neck_std_rad": neck_std(&pred_necks),
@@ -758,5 +781,51 @@ mod tests {
         let t = vec![vec![[1.0, -1.0, 1.0], [-1.0, 1.0, -1.0]]];
         assert!((neck_std(&t) - 1.0).abs() < 1e-12);
         assert!(neck_std(&[]).is_nan());
+    }
+
+    #[test]
+    fn false_closures_count_only_where_the_target_is_open() {
+        use facecast_protocol::Group;
+        let layout = Layout::canonical(vec![Group::Arkit]).unwrap();
+        let ch = arkit_channels(&layout).unwrap();
+        let width = layout.len();
+        // A row with the lips closed (gap 0) or open (jawOpen 0.5, gap 0.5).
+        let row = |open: bool| {
+            let mut r = vec![0.0f32; width];
+            r[ch.jaw_open] = if open { 0.5 } else { 0.0 };
+            r
+        };
+        let dir =
+            std::env::temp_dir().join(format!("facecast-eval-closure-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let wav = dir.join("a.wav");
+        crate::corpus::audio::write_wav(&wav, &vec![0.1f32; 16000], 16000).unwrap();
+        // Target: a pause (frames 0–2, lips closed), then open; one P at frame 5 (closed).
+        let target: Vec<Vec<f32>> = (0..10).map(|k| row(k > 2 && k != 5)).collect();
+        let t = Target {
+            id: "a".into(),
+            wav,
+            rows: target,
+            ch: arkit_channels(&layout).unwrap(),
+            neck: vec![],
+            bilabials: vec![(5.0 / 30.0, 6.0 / 30.0)],
+            identity: None,
+        };
+        // Model: closed in the pause at 1, on the P at 5, and wrongly at 8.
+        let model: Vec<Vec<f32>> = (0..10).map(|k| row(![1, 5, 8].contains(&k))).collect();
+        let mut s = LipScores::default();
+        let fit = EnergyFit {
+            alpha: 0.0,
+            beta: 0.0,
+        };
+        assert_eq!(s.add(&t, &layout, &model, &fit, 0.05).unwrap(), 10);
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(s.recall(), 1.0);
+        // Away from the P (frames 4–7 with its ±1 frame): 0, 1, 2, 3, 8, 9.
+        assert_eq!(s.closure.other_frames, 6);
+        assert!((s.closure.closed_share_elsewhere() - 2.0 / 6.0).abs() < 1e-12);
+        // Of those, the target is open at 3, 8 and 9; the model closes 8.
+        assert_eq!(s.closure.target_open_frames, 3);
+        assert!((s.closure.false_closure_share() - 1.0 / 3.0).abs() < 1e-12);
     }
 }
