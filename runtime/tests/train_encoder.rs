@@ -10,10 +10,14 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use facecast_runtime::models::wav2vec2::{Wav2Vec2Config, Wav2Vec2Model};
 use facecast_runtime::train::encoder::{
-    frame_labels, hf_config_json, interpolated_labels, small_config, video_frames, EncoderTrainer,
-    OptimOptions, PHONEMES,
+    bilabial_runs, frame_accuracy, frame_labels, hf_config_json, interpolated_labels, measure,
+    sample_batch, small_config, video_frames, EncoderTrainer, OptimOptions, PhonemeCorpus,
+    Utterance, PHONEMES,
 };
+use facecast_runtime::train::encoder_augment::EncoderAugment;
 use facecast_runtime::train::wav2vec2_grad::Wav2Vec2Grad;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 
 const TOL: f32 = 1e-4;
 
@@ -302,6 +306,167 @@ fn frame_labels_take_the_phoneme_at_each_frame_centre() {
     let gap = [(0, 0.0, 0.02), (7, 0.04, 0.1)];
     let err = frame_labels(&gap, 1600, &cfg).unwrap_err().to_string();
     assert!(err.contains("no phoneme covers"), "{err}");
+}
+
+#[test]
+fn bilabial_runs_count_each_run_once_with_one_frame_of_tolerance() {
+    // Classes: 0 SIL, 1 AA, 7 B, 22 M, 27 P. Runs of P/B/M labels: frames 1-2 (P then B
+    // is one run), 6, 11.
+    let labels = [0, 27, 7, 1, 1, 1, 22, 1, 1, 1, 1, 27];
+    // A bilabial predicted one frame after the first run, none near the second, and a
+    // different bilabial class (M for P) on the last one.
+    let pred = [0, 0, 0, 22, 1, 1, 1, 1, 27, 1, 1, 22];
+    assert_eq!(bilabial_runs(&pred, &labels), (3, 2));
+    // Two frames away is not found.
+    let pred = [0, 0, 0, 1, 27, 1, 1, 1, 1, 1, 1, 1];
+    assert_eq!(bilabial_runs(&pred, &labels), (3, 0));
+    assert_eq!(bilabial_runs(&[], &[]), (0, 0));
+}
+
+#[test]
+fn measure_reads_a_saved_encoder_and_splits_test_voice_by_voice() {
+    let cfg = tiny_cfg();
+    let (a, l) = fixed_batch(&cfg);
+    let mut tr = EncoderTrainer::new(&cfg, opts(), 5).unwrap();
+    for _ in 0..5 {
+        tr.step(&a, &l, None).unwrap();
+    }
+    let dir = std::env::temp_dir().join(format!("facecast_measure_encoder_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        dir.join("config.json"),
+        serde_json::to_string(&hf_config_json(&cfg)).unwrap(),
+    )
+    .unwrap();
+    tr.model
+        .save(&dir.join("model.safetensors"), &tr.head_tensors())
+        .unwrap();
+    let utt = |id: &str, voice: &str, f: f32| {
+        let n = 1610;
+        let audio: Vec<f32> = (0..n).map(|i| (i as f32 * f).sin()).collect();
+        let spans = vec![(0, 0.0, 0.03), (27, 0.03, 0.06), (1, 0.06, 0.2)];
+        Utterance {
+            id: id.into(),
+            labels: frame_labels(&spans, n, &cfg).unwrap(),
+            audio,
+            spans,
+            voice: voice.into(),
+        }
+    };
+    let corpus = PhonemeCorpus {
+        train: vec![utt("t", "v", 0.05)],
+        validation: vec![utt("v", "v", 0.05)],
+        test: vec![utt("s", "v", 0.31)],
+        test_voice: vec![
+            utt("b1", "voice-b", 0.05),
+            utt("a1", "voice-a", 0.31),
+            utt("b2", "voice-b", 0.2),
+        ],
+    };
+    let f = measure(&dir, &corpus, None).unwrap();
+    let voices: Vec<(&str, usize)> = f
+        .test_voice_by_voice
+        .iter()
+        .map(|v| (v.voice.as_str(), v.clips))
+        .collect();
+    assert_eq!(voices, [("voice-a", 1), ("voice-b", 2)]);
+    // The voices add up to the split: frames, correct frames, one P run per clip.
+    let inf = Wav2Vec2Model::from_pretrained_dir(&dir).unwrap();
+    let saved =
+        candle_core::safetensors::load(dir.join("model.safetensors"), &Device::Cpu).unwrap();
+    let (c, t) = frame_accuracy(
+        &inf,
+        &saved["lm_head.weight"],
+        &saved["lm_head.bias"],
+        &corpus.test_voice,
+        None,
+    )
+    .unwrap();
+    let by = &f.test_voice_by_voice;
+    assert_eq!(by.iter().map(|v| v.frames).sum::<usize>(), t);
+    let correct: f64 = by.iter().map(|v| v.accuracy * v.frames as f64).sum();
+    assert!((correct - c as f64).abs() < 1e-6, "{correct} vs {c}");
+    assert!((f.test_voice_accuracy - c as f64 / t as f64).abs() < 1e-12);
+    assert_eq!(
+        by.iter().map(|v| v.bilabial_runs).collect::<Vec<_>>(),
+        [1, 2]
+    );
+    assert!(f.video_fps.is_none() && f.test_voice_accuracy_video.is_none());
+    // A folder without the head is refused by name.
+    tr.model
+        .save(&dir.join("model.safetensors"), &HashMap::new())
+        .unwrap();
+    let err = measure(&dir, &corpus, None).unwrap_err().to_string();
+    assert!(err.contains("lm_head"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn time_masks_change_the_training_and_stay_deterministic() {
+    let cfg = tiny_cfg();
+    let (a, l) = fixed_batch(&cfg);
+    let losses = |mask: f64| {
+        let mut tr = EncoderTrainer::new(&cfg, opts(), 5).unwrap();
+        tr.set_augment(EncoderAugment {
+            time_mask_prob: mask,
+            time_mask_len: 4,
+            ..Default::default()
+        })
+        .unwrap();
+        (0..3)
+            .map(|_| tr.step(&a, &l, None).unwrap().0)
+            .collect::<Vec<f32>>()
+    };
+    let (plain, masked) = (losses(0.0), losses(0.3));
+    // The first loss is before any step: masked frames already change it.
+    assert_ne!(plain[0], masked[0]);
+    assert_eq!(masked, losses(0.3), "same seed, same masks");
+    // The evaluation loss is never masked.
+    let tr = EncoderTrainer::new(&cfg, opts(), 5).unwrap();
+    assert_eq!(
+        tr.loss(&a, &l, None).unwrap().to_scalar::<f32>().unwrap(),
+        plain[0]
+    );
+    let mut tr = EncoderTrainer::new(&cfg, opts(), 5).unwrap();
+    let bad = EncoderAugment {
+        time_mask_prob: -0.1,
+        ..Default::default()
+    };
+    assert!(tr.set_augment(bad).is_err());
+}
+
+#[test]
+fn the_equaliser_changes_the_audio_of_the_same_crops() {
+    let cfg = tiny_cfg();
+    let n = 4000;
+    let spans = vec![(0, 0.0, 0.1), (27, 0.1, 0.3)];
+    let u = Utterance {
+        id: "u".into(),
+        audio: (0..n)
+            .map(|i| ((i * 7919 % 113) as f32 / 113.0) - 0.5)
+            .collect(),
+        labels: frame_labels(&spans, n, &cfg).unwrap(),
+        spans,
+        voice: String::new(),
+    };
+    let batch = |eq: f64| {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut eq_rng = ChaCha8Rng::seed_from_u64(2);
+        let e = (eq > 0.0).then_some((eq, &mut eq_rng));
+        let (a, l, _) = sample_batch(&[&u], &cfg, 4, 20, None, &mut rng, e).unwrap();
+        (
+            a.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            l.flatten_all().unwrap().to_vec1::<u32>().unwrap(),
+        )
+    };
+    let (a0, l0) = batch(0.0);
+    let (a1, l1) = batch(1.0);
+    assert_eq!(
+        l0, l1,
+        "the equaliser must not change which crops are drawn"
+    );
+    assert!(a0.iter().zip(&a1).any(|(x, y)| (x - y).abs() > 1e-3));
+    assert!(a1.iter().all(|x| x.is_finite()));
 }
 
 #[test]

@@ -7,6 +7,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use facecast_runtime::models::wav2vec2::Wav2Vec2Config;
 use facecast_runtime::train::encoder::{self, OptimOptions, RunOptions};
+use facecast_runtime::train::encoder_augment::EncoderAugment;
 
 #[derive(Args, Debug)]
 pub struct TrainEncoderArgs {
@@ -14,8 +15,12 @@ pub struct TrainEncoderArgs {
     #[arg(long)]
     pub data: PathBuf,
     /// Output folder: config.json, model.safetensors (best validation accuracy), metrics.json.
-    #[arg(long, short)]
-    pub out: PathBuf,
+    #[arg(long, short, required_unless_present = "evaluate")]
+    pub out: Option<PathBuf>,
+    /// Train nothing: measure the encoder in this folder (config.json, model.safetensors with
+    /// its lm_head, as train-encoder writes them) on the dataset's splits and print it.
+    #[arg(long, conflicts_with = "out")]
+    pub evaluate: Option<PathBuf>,
     /// Hugging Face config.json of the encoder to train (default: the small built-in one).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -50,16 +55,29 @@ pub struct TrainEncoderArgs {
     /// video rate before the projection), as the face model uses the encoder; 0: 50 Hz only.
     #[arg(long, default_value_t = 30.0)]
     pub video_fps: f64,
+    /// Probability that a training crop goes through a random equaliser (three peaking bands
+    /// of ±9 dB and a ±6 dB high shelf), for speakers and channels the corpus lacks.
+    #[arg(long, default_value_t = 0.0)]
+    pub eq_prob: f64,
+    /// wav2vec2's time masking while training: the expected share of frames that start a
+    /// masked span of the projected features (`mask_time_prob`; 0 = off).
+    #[arg(long, default_value_t = 0.0)]
+    pub time_mask_prob: f64,
+    /// Frames per masked span (`mask_time_length`).
+    #[arg(long, default_value_t = 10)]
+    pub time_mask_len: usize,
 }
 
 pub fn run(a: TrainEncoderArgs) -> Result<()> {
-    let cfg = match &a.config {
-        Some(p) => Wav2Vec2Config::from_hf_json(p)?,
-        None => encoder::small_config(),
+    let cfg = match (&a.config, &a.evaluate) {
+        (Some(p), _) => Wav2Vec2Config::from_hf_json(p)?,
+        (None, Some(dir)) => Wav2Vec2Config::from_hf_json(dir.join("config.json"))?,
+        (None, None) => encoder::small_config(),
     };
     eprintln!("loading {} ...", a.data.display());
     let corpus = encoder::load_corpus(&a.data, &cfg, a.max_clips)
         .with_context(|| format!("reading the dataset in {}", a.data.display()))?;
+    let fps = (a.video_fps > 0.0).then_some(a.video_fps);
     let opts = RunOptions {
         optim: OptimOptions {
             lr: a.lr,
@@ -72,31 +90,63 @@ pub fn run(a: TrainEncoderArgs) -> Result<()> {
         crop_frames: a.crop_frames,
         eval_every: a.eval_every,
         seed: a.seed,
-        video_fps: (a.video_fps > 0.0).then_some(a.video_fps),
+        video_fps: fps,
         max_seconds: a.max_minutes.map(|m| m * 60.0),
+        augment: EncoderAugment {
+            eq_prob: a.eq_prob,
+            time_mask_prob: a.time_mask_prob,
+            time_mask_len: a.time_mask_len,
+        },
     };
-    let r = encoder::run(&corpus, &cfg, &opts, &a.out, |l| println!("{l}"))?;
-    if let (Some(fps), Some(v), Some(t), Some(tv)) = (
-        r.video_fps,
-        r.validation_accuracy_video,
-        r.test_accuracy_video,
-        r.test_voice_accuracy_video,
-    ) {
-        println!(
-            "3DiFACE order at {fps} fps: frame accuracy validation {v:.4}, test {t:.4}, test_voice {tv:.4}"
-        );
+    if let Some(dir) = &a.evaluate {
+        let f = encoder::measure(dir, &corpus, fps)
+            .with_context(|| format!("measuring the encoder in {}", dir.display()))?;
+        print_figures(&f);
+        return Ok(());
     }
+    let out = a.out.context("--out is required")?;
+    let r = encoder::run(&corpus, &cfg, &opts, &out, |l| println!("{l}"))?;
+    print_figures(&r.figures);
     println!(
-        "done: {} steps in {:.0} s, best at step {}; frame accuracy validation {:.4}, test {:.4}, test_voice {:.4} (majority class: {:.4}, {:.4}, {:.4})",
+        "done: {} steps in {:.0} s, best at step {} (majority class: {:.4}, {:.4}, {:.4})",
         r.steps,
         r.seconds,
         r.best_step,
-        r.validation_accuracy,
-        r.test_accuracy,
-        r.test_voice_accuracy,
         r.majority_validation,
         r.majority_test,
         r.majority_test_voice
     );
     Ok(())
+}
+
+fn print_figures(f: &encoder::Figures) {
+    println!(
+        "frame accuracy at 50 Hz: validation {:.4}, test {:.4}, test_voice {:.4}",
+        f.validation_accuracy, f.test_accuracy, f.test_voice_accuracy
+    );
+    if let (Some(fps), Some(v), Some(t), Some(tv)) = (
+        f.video_fps,
+        f.validation_accuracy_video,
+        f.test_accuracy_video,
+        f.test_voice_accuracy_video,
+    ) {
+        println!(
+            "3DiFACE order at {fps} fps: frame accuracy validation {v:.4}, test {t:.4}, test_voice {tv:.4}"
+        );
+    }
+    for v in &f.test_voice_by_voice {
+        println!(
+            "test_voice {}: {} clips, {} frames, accuracy {:.4}, P/B/M found {} of {}",
+            if v.voice.is_empty() {
+                "(no voice)"
+            } else {
+                &v.voice
+            },
+            v.clips,
+            v.frames,
+            v.accuracy,
+            v.bilabials_found,
+            v.bilabial_runs
+        );
+    }
 }

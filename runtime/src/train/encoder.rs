@@ -19,6 +19,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::Deserialize;
 
+use super::encoder_augment::{random_eq, time_mask, EncoderAugment};
 use super::wav2vec2_grad::Wav2Vec2Grad;
 use crate::audio::{load_for_model, ChannelSelect};
 use crate::models::wav2vec2::{normalize_audio, Wav2Vec2Config, Wav2Vec2Model};
@@ -89,6 +90,8 @@ pub struct Utterance {
     pub labels: Vec<u32>,
     /// Phoneme spans `(class, start_s, end_s)`, for labels at other frame rates.
     pub spans: Vec<(u32, f64, f64)>,
+    /// The manifest's `voice` (empty when it has none), for figures by voice.
+    pub voice: String,
 }
 
 /// The clips of each split.
@@ -112,6 +115,8 @@ struct ManifestClip {
     audio: String,
     phonemes: Option<String>,
     source: Option<String>,
+    #[serde(default)]
+    voice: String,
 }
 
 #[derive(Deserialize)]
@@ -282,6 +287,7 @@ pub fn load_corpus(
             audio,
             labels,
             spans,
+            voice: c.voice.clone(),
         });
     }
     if corpus.train.is_empty() {
@@ -338,6 +344,9 @@ pub struct EncoderTrainer {
     opt_plain: AdamW,
     opts: OptimOptions,
     step: usize,
+    augment: EncoderAugment,
+    /// Draws the time masks (its own stream, so batches are the same with and without).
+    mask_rng: ChaCha8Rng,
 }
 
 impl EncoderTrainer {
@@ -376,7 +385,17 @@ impl EncoderTrainer {
             head_b,
             opts,
             step: 0,
+            augment: EncoderAugment::default(),
+            mask_rng: ChaCha8Rng::seed_from_u64(seed ^ 0x6d61_736b),
         })
+    }
+
+    /// Time masks for the steps from now on (the equaliser acts on the batches, in
+    /// [`sample_batch`]).
+    pub fn set_augment(&mut self, augment: EncoderAugment) -> Result<()> {
+        augment.validate()?;
+        self.augment = augment;
+        Ok(())
     }
 
     /// `lm_head.weight` / `lm_head.bias`, detached.
@@ -398,11 +417,20 @@ impl EncoderTrainer {
         labels: &Tensor,
         frame_num: Option<usize>,
     ) -> Result<Tensor> {
-        let out = match frame_num {
-            None => self.model.forward(audio)?,
-            Some(f) => self.model.forward_3diface(audio, f)?,
-        };
-        let h = out.last_hidden_state;
+        self.loss_masked(audio, labels, frame_num, None)
+    }
+
+    fn loss_masked(
+        &self,
+        audio: &Tensor,
+        labels: &Tensor,
+        frame_num: Option<usize>,
+        keep: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let h = self
+            .model
+            .forward_masked(audio, frame_num, keep)?
+            .last_hidden_state;
         let (b, t, _) = h.dims3()?;
         let (lb, lt) = labels.dims2()?;
         if (lb, lt) != (b, t) {
@@ -420,14 +448,28 @@ impl EncoderTrainer {
         )?)
     }
 
-    /// One AdamW step on a batch; returns the loss before the step and the gradient norm.
+    /// One AdamW step on a batch (time-masked when set, [`Self::set_augment`]); returns the
+    /// loss before the step and the gradient norm.
     pub fn step(
         &mut self,
         audio: &Tensor,
         labels: &Tensor,
         frame_num: Option<usize>,
     ) -> Result<(f32, f32)> {
-        let loss = self.loss(audio, labels, frame_num)?;
+        let keep = if self.augment.time_mask_prob > 0.0 {
+            let (b, t) = labels.dims2()?;
+            let k = time_mask(
+                b,
+                t,
+                self.augment.time_mask_prob,
+                self.augment.time_mask_len,
+                &mut self.mask_rng,
+            );
+            Some(Tensor::from_vec(k, (b, t, 1), &Device::Cpu)?)
+        } else {
+            None
+        };
+        let loss = self.loss_masked(audio, labels, frame_num, keep.as_ref())?;
         let mut grads = loss.backward()?;
         let mut all: Vec<Var> = vec![self.head_w.clone(), self.head_b.clone()];
         all.extend(self.model.named_vars().map(|(_, v)| v.clone()));
@@ -477,6 +519,43 @@ impl EncoderTrainer {
     }
 }
 
+/// The predicted and the labelled class of every frame of a clip (50 Hz, or the 3DiFACE
+/// order at `video_fps`).
+pub fn predict(
+    model: &Wav2Vec2Model,
+    head_w: &Tensor,
+    head_b: &Tensor,
+    u: &Utterance,
+    video_fps: Option<f64>,
+) -> Result<(Vec<u32>, Vec<u32>)> {
+    let x = normalize_audio(&u.audio)?;
+    let n = x.len();
+    let a = Tensor::from_vec(x, (1, n), &Device::Cpu)?;
+    let (out, labels) = match video_fps {
+        None => (model.forward(&a)?, u.labels.clone()),
+        Some(fps) => {
+            let f = video_frames(n, fps);
+            let vl = interpolated_labels(&u.spans, n, 0.0, f, model.config())?;
+            (model.forward_3diface(&a, f)?, vl)
+        }
+    };
+    let logits = out
+        .last_hidden_state
+        .squeeze(0)?
+        .matmul(&head_w.t()?)?
+        .broadcast_add(head_b)?;
+    let pred = logits.argmax(D::Minus1)?.to_vec1::<u32>()?;
+    if pred.len() != labels.len() {
+        return Err(Error::InvalidInput(format!(
+            "clip {}: {} frames predicted, {} labelled",
+            u.id,
+            pred.len(),
+            labels.len()
+        )));
+    }
+    Ok((pred, labels))
+}
+
 /// Frame accuracy of an inference model with a linear head: `(correct, total)`.
 pub fn frame_accuracy(
     model: &Wav2Vec2Model,
@@ -488,36 +567,84 @@ pub fn frame_accuracy(
     let mut correct = 0;
     let mut total = 0;
     for u in utts {
-        let x = normalize_audio(&u.audio)?;
-        let n = x.len();
-        let a = Tensor::from_vec(x, (1, n), &Device::Cpu)?;
-        let (out, video_labels) = match video_fps {
-            None => (model.forward(&a)?, None),
-            Some(fps) => {
-                let f = video_frames(n, fps);
-                let vl = interpolated_labels(&u.spans, n, 0.0, f, model.config())?;
-                (model.forward_3diface(&a, f)?, Some(vl))
-            }
-        };
-        let labels = video_labels.as_deref().unwrap_or(&u.labels);
-        let logits = out
-            .last_hidden_state
-            .squeeze(0)?
-            .matmul(&head_w.t()?)?
-            .broadcast_add(head_b)?;
-        let pred = logits.argmax(D::Minus1)?.to_vec1::<u32>()?;
-        if pred.len() != labels.len() {
-            return Err(Error::InvalidInput(format!(
-                "clip {}: {} frames predicted, {} labelled",
-                u.id,
-                pred.len(),
-                labels.len()
-            )));
-        }
-        correct += pred.iter().zip(labels).filter(|(p, l)| p == l).count();
+        let (pred, labels) = predict(model, head_w, head_b, u, video_fps)?;
+        correct += pred.iter().zip(&labels).filter(|(p, l)| p == l).count();
         total += pred.len();
     }
     Ok((correct, total))
+}
+
+fn is_bilabial(c: u32) -> bool {
+    matches!(PHONEMES[c as usize], "P" | "B" | "M")
+}
+
+/// `(runs, found)`: runs of frames labelled P, B or M, and how many of them have a frame
+/// predicted as P, B or M within one frame of the run (the tolerance of the face model's
+/// closure recall), the encoder's share of what the face needs to close the lips.
+pub fn bilabial_runs(pred: &[u32], labels: &[u32]) -> (usize, usize) {
+    let (mut runs, mut found) = (0, 0);
+    let mut t = 0;
+    while t < labels.len() {
+        if !is_bilabial(labels[t]) {
+            t += 1;
+            continue;
+        }
+        let start = t;
+        while t < labels.len() && is_bilabial(labels[t]) {
+            t += 1;
+        }
+        runs += 1;
+        let lo = start.saturating_sub(1);
+        let hi = (t + 1).min(pred.len());
+        if pred[lo..hi].iter().any(|&p| is_bilabial(p)) {
+            found += 1;
+        }
+    }
+    (runs, found)
+}
+
+/// Frame accuracy and bilabial detection of one voice.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct VoiceFigures {
+    pub voice: String,
+    pub clips: usize,
+    pub frames: usize,
+    pub accuracy: f64,
+    pub bilabial_runs: usize,
+    pub bilabials_found: usize,
+}
+
+/// [`VoiceFigures`] for every voice of `utts`, sorted by voice.
+pub fn figures_by_voice(
+    model: &Wav2Vec2Model,
+    head_w: &Tensor,
+    head_b: &Tensor,
+    utts: &[Utterance],
+    video_fps: Option<f64>,
+) -> Result<Vec<VoiceFigures>> {
+    // voice -> (clips, frames, correct, runs, found)
+    let mut acc: std::collections::BTreeMap<&str, [usize; 5]> = Default::default();
+    for u in utts {
+        let (pred, labels) = predict(model, head_w, head_b, u, video_fps)?;
+        let (runs, found) = bilabial_runs(&pred, &labels);
+        let e = acc.entry(u.voice.as_str()).or_default();
+        e[0] += 1;
+        e[1] += labels.len();
+        e[2] += pred.iter().zip(&labels).filter(|(p, l)| p == l).count();
+        e[3] += runs;
+        e[4] += found;
+    }
+    Ok(acc
+        .into_iter()
+        .map(|(v, [clips, frames, correct, runs, found])| VoiceFigures {
+            voice: v.to_string(),
+            clips,
+            frames,
+            accuracy: correct as f64 / frames.max(1) as f64,
+            bilabial_runs: runs,
+            bilabials_found: found,
+        })
+        .collect())
 }
 
 /// Accuracy of always predicting the most frequent training class (a floor to beat).
@@ -538,7 +665,9 @@ pub fn majority_accuracy(train: &[Utterance], eval: &[Utterance]) -> f64 {
 }
 
 /// Random equal-length crops on the CNN frame grid: `[B, N]` normalised audio and `[B, T]`
-/// labels; with `video_fps`, labels of the 3DiFACE order's frames and their count.
+/// labels; with `video_fps`, labels of the 3DiFACE order's frames and their count. With
+/// `eq` `(probability, its random stream)`, crops go through [`random_eq`] before the
+/// normalisation.
 pub fn sample_batch(
     utts: &[&Utterance],
     cfg: &Wav2Vec2Config,
@@ -546,6 +675,7 @@ pub fn sample_batch(
     crop_frames: usize,
     video_fps: Option<f64>,
     rng: &mut ChaCha8Rng,
+    mut eq: Option<(f64, &mut ChaCha8Rng)>,
 ) -> Result<(Tensor, Tensor, Option<usize>)> {
     if utts.is_empty() {
         return Err(Error::InvalidInput(format!(
@@ -560,7 +690,19 @@ pub fn sample_batch(
     for _ in 0..batch {
         let u = utts[rng.random_range(0..utts.len())];
         let f0 = rng.random_range(0..=u.labels.len() - crop_frames);
-        audio.extend(normalize_audio(&u.audio[s * f0..s * f0 + n])?);
+        let crop = &u.audio[s * f0..s * f0 + n];
+        let filtered = match eq.as_mut() {
+            Some((p, r)) => r.random_bool(p.clamp(0.0, 1.0)).then_some(r),
+            None => None,
+        };
+        match filtered {
+            Some(r) => {
+                let mut c = crop.to_vec();
+                random_eq(&mut c, r);
+                audio.extend(normalize_audio(&c)?);
+            }
+            None => audio.extend(normalize_audio(crop)?),
+        }
         match frames {
             None => labels.extend_from_slice(&u.labels[f0..f0 + crop_frames]),
             Some(f) => {
@@ -590,6 +732,22 @@ pub struct RunOptions {
     pub video_fps: Option<f64>,
     /// Stop early after this much wall time (the schedule is still `optim.total_steps`).
     pub max_seconds: Option<f64>,
+    pub augment: EncoderAugment,
+}
+
+/// Accuracies of an encoder folder's weights on every split.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Figures {
+    pub validation_accuracy: f64,
+    pub test_accuracy: f64,
+    pub test_voice_accuracy: f64,
+    /// The same in the 3DiFACE order (interpolated to `video_fps` before the projection).
+    pub video_fps: Option<f64>,
+    pub validation_accuracy_video: Option<f64>,
+    pub test_accuracy_video: Option<f64>,
+    pub test_voice_accuracy_video: Option<f64>,
+    /// test_voice by voice, in the 3DiFACE order where there is one (as the face reads it).
+    pub test_voice_by_voice: Vec<VoiceFigures>,
 }
 
 /// Figures of a finished run (accuracies of the saved, best-validation weights).
@@ -599,14 +757,8 @@ pub struct RunReport {
     pub best_step: usize,
     pub seconds: f64,
     pub params: usize,
-    pub validation_accuracy: f64,
-    pub test_accuracy: f64,
-    pub test_voice_accuracy: f64,
-    /// The same in the 3DiFACE order (interpolated to `video_fps` before the projection).
-    pub video_fps: Option<f64>,
-    pub validation_accuracy_video: Option<f64>,
-    pub test_accuracy_video: Option<f64>,
-    pub test_voice_accuracy_video: Option<f64>,
+    #[serde(flatten)]
+    pub figures: Figures,
     pub majority_validation: f64,
     pub majority_test: f64,
     pub majority_test_voice: f64,
@@ -669,7 +821,9 @@ pub fn run(
         .filter(|u| u.labels.len() >= opts.crop_frames)
         .collect();
     let mut trainer = EncoderTrainer::new(cfg, opts.optim.clone(), opts.seed)?;
+    trainer.set_augment(opts.augment.clone())?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed.wrapping_add(1));
+    let mut eq_rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x0065_715f_7267);
     let weights: PathBuf = out.join("model.safetensors");
     log(&format!(
         "encoder: {} parameters; {} training clips ({} usable for {}-frame crops), {} validation",
@@ -687,7 +841,8 @@ pub fn run(
     while step < opts.optim.total_steps {
         // Alternate the two orders so the frozen encoder serves both.
         let fps = opts.video_fps.filter(|_| step % 2 == 1);
-        let (a, l, f) = sample_batch(&pool, cfg, opts.batch, opts.crop_frames, fps, &mut rng)?;
+        let eq = (opts.augment.eq_prob > 0.0).then_some((opts.augment.eq_prob, &mut eq_rng));
+        let (a, l, f) = sample_batch(&pool, cfg, opts.batch, opts.crop_frames, fps, &mut rng, eq)?;
         let (loss, gnorm) = trainer.step(&a, &l, f)?;
         step += 1;
         loss_acc += loss as f64;
@@ -727,37 +882,14 @@ pub fn run(
         }
     }
     // Measure exactly what was written, through the inference loader.
-    let m = Wav2Vec2Model::from_pretrained_dir(out)?;
-    let all = candle_core::safetensors::load(&weights, &Device::Cpu)?;
-    let w = all
-        .get("lm_head.weight")
-        .ok_or_else(|| Error::MissingTensor {
-            name: "lm_head.weight".into(),
-        })?;
-    let b = all
-        .get("lm_head.bias")
-        .ok_or_else(|| Error::MissingTensor {
-            name: "lm_head.bias".into(),
-        })?;
+    let figures = measure(out, corpus, opts.video_fps)?;
     let frames = |u: &[Utterance]| u.iter().map(|x| x.labels.len()).sum::<usize>();
-    let vid = |u: &[Utterance]| -> Result<Option<f64>> {
-        match opts.video_fps {
-            Some(fps) => Ok(Some(acc(&m, w, b, u, Some(fps))?)),
-            None => Ok(None),
-        }
-    };
     let report = RunReport {
         steps: step,
         best_step: best.1,
         seconds: t0.elapsed().as_secs_f64(),
         params: trainer.model.num_params(),
-        validation_accuracy: acc(&m, w, b, &corpus.validation, None)?,
-        test_accuracy: acc(&m, w, b, &corpus.test, None)?,
-        test_voice_accuracy: acc(&m, w, b, &corpus.test_voice, None)?,
-        video_fps: opts.video_fps,
-        validation_accuracy_video: vid(&corpus.validation)?,
-        test_accuracy_video: vid(&corpus.test)?,
-        test_voice_accuracy_video: vid(&corpus.test_voice)?,
+        figures,
         majority_validation: majority_accuracy(&corpus.train, &corpus.validation),
         majority_test: majority_accuracy(&corpus.train, &corpus.test),
         majority_test_voice: majority_accuracy(&corpus.train, &corpus.test_voice),
@@ -772,4 +904,31 @@ pub fn run(
     let text = serde_json::to_string_pretty(&report).map_err(|e| Error::Config(e.to_string()))?;
     std::fs::write(&rp, text + "\n").map_err(|source| Error::Io { path: rp, source })?;
     Ok(report)
+}
+
+/// Measures the encoder saved in `dir` (`config.json`, `model.safetensors` with its
+/// `lm_head`) on every split of `corpus`, loaded through the inference model.
+pub fn measure(dir: &Path, corpus: &PhonemeCorpus, video_fps: Option<f64>) -> Result<Figures> {
+    let m = Wav2Vec2Model::from_pretrained_dir(dir)?;
+    let weights = dir.join("model.safetensors");
+    let all = candle_core::safetensors::load(&weights, &Device::Cpu)?;
+    let head = |name: &str| {
+        all.get(name).ok_or_else(|| Error::MissingTensor {
+            name: name.to_string(),
+        })
+    };
+    let (w, b) = (head("lm_head.weight")?, head("lm_head.bias")?);
+    let vid = |u: &[Utterance]| -> Result<Option<f64>> {
+        video_fps.map(|fps| acc(&m, w, b, u, Some(fps))).transpose()
+    };
+    Ok(Figures {
+        validation_accuracy: acc(&m, w, b, &corpus.validation, None)?,
+        test_accuracy: acc(&m, w, b, &corpus.test, None)?,
+        test_voice_accuracy: acc(&m, w, b, &corpus.test_voice, None)?,
+        video_fps,
+        validation_accuracy_video: vid(&corpus.validation)?,
+        test_accuracy_video: vid(&corpus.test)?,
+        test_voice_accuracy_video: vid(&corpus.test_voice)?,
+        test_voice_by_voice: figures_by_voice(&m, w, b, &corpus.test_voice, video_fps)?,
+    })
 }

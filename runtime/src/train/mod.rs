@@ -6,4 +6,5 @@ pub mod dataset;
 pub mod dense_ops;
 pub mod diffusion_train;
 pub mod encoder;
+pub mod encoder_augment;
 pub mod wav2vec2_grad;

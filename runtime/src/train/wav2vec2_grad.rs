@@ -474,9 +474,19 @@ impl Wav2Vec2Grad {
 
     /// Projection and encoder on CNN frames `[B, T, conv_dim[-1]]`.
     pub fn encode(&self, cnn_features: Tensor) -> Result<GradOutput> {
+        self.encode_masked(cnn_features, None)
+    }
+
+    /// [`Self::encode`] with the projected frames multiplied by `keep` (`[B, T, 1]`, 0 where
+    /// masked), where wav2vec2 applies its training time masks.
+    pub fn encode_masked(&self, cnn_features: Tensor, keep: Option<&Tensor>) -> Result<GradOutput> {
         let eps = self.cfg.layer_norm_eps;
         let ef = self.layer_norm("feature_projection.layer_norm", &cnn_features, eps)?;
         let projected = self.linear("feature_projection.projection", &ef)?;
+        let projected = match keep {
+            Some(k) => projected.broadcast_mul(k)?,
+            None => projected,
+        };
         let pos = self.pos_conv(&projected)?;
         let mut h = self.layer_norm("encoder.layer_norm", &(&projected + pos)?, eps)?;
         let mut hidden_states = vec![h.clone()];
@@ -501,20 +511,25 @@ impl Wav2Vec2Grad {
     /// HF's 50 Hz forward on `[B, N]` processor output (equal-length rows; no padding mask,
     /// as group-norm models are used without one).
     pub fn forward(&self, audio: &Tensor) -> Result<GradOutput> {
-        let audio = if audio.rank() == 1 {
-            audio.unsqueeze(0)?
-        } else {
-            audio.clone()
-        };
-        let cnn = self.cnn(&audio.to_dtype(DType::F32)?)?;
-        self.encode(cnn)
+        self.forward_masked(audio, None, None)
     }
 
     /// The 3DiFACE order (as `Wav2Vec2Model::forward_3diface`): CNN → linear interpolation
     /// to `frame_num` frames (align_corners) → projection → encoder. `cnn_features` of the
     /// output holds the interpolated frames.
     pub fn forward_3diface(&self, audio: &Tensor, frame_num: usize) -> Result<GradOutput> {
-        if frame_num == 0 {
+        self.forward_masked(audio, Some(frame_num), None)
+    }
+
+    /// [`Self::forward`] (`frame_num` None) or [`Self::forward_3diface`], with optional time
+    /// masks `keep` (`[B, T, 1]` over the output frames, see [`Self::encode_masked`]).
+    pub fn forward_masked(
+        &self,
+        audio: &Tensor,
+        frame_num: Option<usize>,
+        keep: Option<&Tensor>,
+    ) -> Result<GradOutput> {
+        if frame_num == Some(0) {
             return Err(Error::InvalidInput("frame_num must be at least 1".into()));
         }
         let audio = if audio.rank() == 1 {
@@ -523,9 +538,14 @@ impl Wav2Vec2Grad {
             audio.clone()
         };
         let cnn = self.cnn(&audio.to_dtype(DType::F32)?)?;
-        let l = cnn.dim(1)?;
-        let m = interpolation_matrix(l, frame_num)?;
-        self.encode(m.unsqueeze(0)?.broadcast_matmul(&cnn)?)
+        let feats = match frame_num {
+            None => cnn,
+            Some(f) => {
+                let m = interpolation_matrix(cnn.dim(1)?, f)?;
+                m.unsqueeze(0)?.broadcast_matmul(&cnn)?
+            }
+        };
+        self.encode_masked(feats, keep)
     }
 }
 
