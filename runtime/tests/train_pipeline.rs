@@ -530,17 +530,39 @@ fn trained_model_folder_renders_and_finetune_changes_only_style_and_output() {
     }
 }
 
-/// With `extensions`, the face has facecast's style input and frame-aligned audio.
+/// With `extensions`, the face has facecast's style input, frame-aligned audio and phoneme
+/// posteriors.
 fn trained_model_renders_and_finetunes(extensions: bool) {
     let tag = if extensions { "-ext" } else { "" };
     let data = tiny_dataset(&format!("model-data{tag}"));
     let out = tmp(&format!("model{tag}"));
-    let enc = Encoder::random(3).unwrap();
+    let mut enc = Encoder::random(3).unwrap();
     let cfg = TrainConfig {
         style_input: extensions,
         aligned_audio: extensions,
+        audio_posteriors: extensions,
         ..tiny_cfg()
     };
+    if extensions {
+        // The random encoder has no phoneme head: refused by name, then given one.
+        let e = train_model(&data, &out, &enc, &cfg, false, &mut quiet())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("lm_head.weight"), "{e}");
+        let dev = candle_core::Device::Cpu;
+        let w: Vec<f32> = (0..6 * 32)
+            .map(|i| ((i * 37 % 23) as f32 - 11.0) / 8.0)
+            .collect();
+        enc.tensors.insert(
+            "lm_head.weight".into(),
+            candle_core::Tensor::from_vec(w, (6, 32), &dev).unwrap(),
+        );
+        enc.tensors.insert(
+            "lm_head.bias".into(),
+            candle_core::Tensor::zeros(6, candle_core::DType::F32, &dev).unwrap(),
+        );
+    }
     let bundle = train_model(&data, &out, &enc, &cfg, false, &mut quiet()).unwrap();
     let opts = SynthOptions {
         sampling: Sampling::Full,
@@ -550,7 +572,11 @@ fn trained_model_renders_and_finetunes(extensions: bool) {
         head: true,
     };
     let manifest = std::fs::read_to_string(out.join("face/manifest.json")).unwrap();
-    for flag in ["\"style_input\": true", "\"aligned_audio\": true"] {
+    for flag in [
+        "\"style_input\": true",
+        "\"aligned_audio\": true",
+        "\"posterior_classes\": 6",
+    ] {
         assert_eq!(manifest.contains(flag), extensions, "{flag} in {manifest}");
     }
     let synth = Holistic::load(&bundle, opts.clone()).unwrap();
@@ -581,6 +607,15 @@ fn trained_model_renders_and_finetunes(extensions: bool) {
     let before = load_tensors(&out.join("face/model.safetensors")).unwrap();
     let after = load_tensors(&tuned.join("face/model.safetensors")).unwrap();
     assert_eq!(before.len(), after.len());
+    // The posterior head is the encoder's, unchanged by training and by finetune.
+    assert_eq!(before.contains_key("audio_posterior.weight"), extensions);
+    if extensions {
+        let v = |t: &candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert_eq!(
+            v(&before["audio_posterior.weight"]),
+            v(&enc.tensors["lm_head.weight"])
+        );
+    }
     let mut changed = Vec::new();
     for (k, t) in &before {
         let a = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();

@@ -87,6 +87,11 @@ pub struct TrainArgs {
     /// row-major reshape makes the output depend on the window length).
     #[arg(long)]
     pub aligned_audio: bool,
+    /// Feed the face the encoder's phoneme posteriors (its frozen lm_head and a softmax)
+    /// instead of its hidden states (facecast's extension; needs an --encoder from
+    /// train-encoder).
+    #[arg(long)]
+    pub audio_posteriors: bool,
     /// Continue from OUT/checkpoint (same options required).
     #[arg(long)]
     pub resume: bool,
@@ -123,6 +128,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         max_clips: a.max_clips,
         style_input: a.style_input,
         aligned_audio: a.aligned_audio,
+        audio_posteriors: a.audio_posteriors,
         ..TrainConfig::default()
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;

@@ -51,6 +51,17 @@ pub struct FaceUnetConfig {
     /// The tensors are the same either way: only the manifest tells.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub aligned_audio: bool,
+    /// facecast's extension, not in the official models: when non-zero, the audio enters as
+    /// phoneme posteriors. `audio_posterior` (Linear audio_dim → this many classes, the frozen
+    /// encoder's phoneme head) and a softmax come before `audio_feature_map`, which then reads
+    /// the class probabilities: what the encoder recognises, without the rest of its hidden
+    /// state, which shifts with the speaker.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub posterior_classes: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl FaceUnetConfig {
@@ -91,7 +102,13 @@ impl FaceUnetConfig {
         let out_embed = shape("decoder.out_embed.weight")?;
         let style = shape("decoder.style_map.weight")?;
         let map = shape("audio_feature_map.weight")?;
-        if in_embed.len() != 3 || out_embed.len() != 2 || style.len() != 2 || map.len() != 2 {
+        let posterior = w.shape(POSTERIOR);
+        if in_embed.len() != 3
+            || out_embed.len() != 2
+            || style.len() != 2
+            || map.len() != 2
+            || posterior.as_ref().is_some_and(|p| p.len() != 2)
+        {
             return Err(Error::Config(
                 "face checkpoint tensors have unexpected ranks (is this a face model?)".into(),
             ));
@@ -117,10 +134,11 @@ impl FaceUnetConfig {
             in_channel: in_embed[1],
             out_channel: out_embed[0],
             num_identity_classes: style[1],
-            audio_dim: map[1],
+            audio_dim: posterior.as_ref().map_or(map[1], |p| p[1]),
             activation_present: act_present,
             norm_params_present: norm_params,
             style_input: w.contains(STYLE_EMBED),
+            posterior_classes: posterior.map_or(0, |p| p[0]),
         })
     }
 
@@ -176,6 +194,11 @@ impl FaceUnetConfig {
             self.style_input.to_string(),
             inf.style_input.to_string(),
         );
+        cmp(
+            "phoneme posterior classes (posterior_classes)",
+            self.posterior_classes.to_string(),
+            inf.posterior_classes.to_string(),
+        );
         if errs.is_empty() {
             Ok(())
         } else {
@@ -200,6 +223,7 @@ pub struct InferredFace {
     pub activation_present: Option<bool>,
     pub norm_params_present: bool,
     pub style_input: bool,
+    pub posterior_classes: usize,
 }
 
 /// Intermediate tensors (for parity tests): names as in the fixtures.
@@ -229,11 +253,15 @@ pub struct FaceUnet {
     /// `Some` with [`FaceUnetConfig::style_input`].
     style_embed: Option<FrameLinear>,
     out_embed: FrameLinear,
+    /// `Some` with [`FaceUnetConfig::posterior_classes`].
+    audio_posterior: Option<FrameLinear>,
     audio_feature_map: FrameLinear,
 }
 
 /// Name of the input style embedding ([`FaceUnetConfig::style_input`]).
 const STYLE_EMBED: &str = "encoder.style_embed.weight";
+/// Name of the phoneme head that makes posteriors ([`FaceUnetConfig::posterior_classes`]).
+pub const POSTERIOR: &str = "audio_posterior.weight";
 
 impl FaceUnet {
     /// The motion input and output projections (15069 wide on the official model, most of
@@ -322,9 +350,27 @@ impl FaceUnet {
             dev,
         )?;
         let out_embed = FrameLinear::load("decoder.out_embed", ch, cfg.out_channel, true, w, dev)?;
-        let audio_feature_map =
-            FrameLinear::load("audio_feature_map", cfg.audio_dim, ch, true, w, dev)?;
-        w.ensure_all_used(&["encoder.", "decoder.", "audio_feature_map."])?;
+        let audio_posterior = match cfg.posterior_classes {
+            0 => None,
+            k => Some(FrameLinear::load(
+                "audio_posterior",
+                cfg.audio_dim,
+                k,
+                true,
+                w,
+                dev,
+            )?),
+        };
+        let map_in = audio_posterior
+            .as_ref()
+            .map_or(cfg.audio_dim, |_| cfg.posterior_classes);
+        let audio_feature_map = FrameLinear::load("audio_feature_map", map_in, ch, true, w, dev)?;
+        w.ensure_all_used(&[
+            "encoder.",
+            "decoder.",
+            "audio_feature_map.",
+            "audio_posterior.",
+        ])?;
         Ok(Self {
             cfg: cfg.clone(),
             in_embed,
@@ -337,6 +383,7 @@ impl FaceUnet {
             style_map,
             style_embed,
             out_embed,
+            audio_posterior,
             audio_feature_map,
         })
     }
@@ -350,7 +397,8 @@ impl FaceUnet {
         self.time.max_timesteps()
     }
 
-    /// `audio_feature_map`: wav2vec2 hidden states `(B, T, audio_dim)` → denoiser features `(B, T, ch)`.
+    /// `audio_feature_map`: wav2vec2 hidden states `(B, T, audio_dim)` → denoiser features
+    /// `(B, T, ch)`, through the phoneme posteriors when the model has them.
     pub fn map_audio(&self, hidden: &Tensor) -> Result<Tensor> {
         check_btc(
             "wav2vec2 hidden states",
@@ -359,7 +407,13 @@ impl FaceUnet {
             None,
             self.cfg.audio_dim,
         )?;
-        self.audio_feature_map.forward(hidden)
+        match &self.audio_posterior {
+            None => self.audio_feature_map.forward(hidden),
+            Some(head) => {
+                let p = candle_nn::ops::softmax(&head.forward(hidden)?, candle_core::D::Minus1)?;
+                self.audio_feature_map.forward(&p)
+            }
+        }
     }
 
     /// The checkpoint's own wav2vec2 (`audio_encoder.*`, fine-tuned with the face model, which is

@@ -248,6 +248,7 @@ pub fn face_config_from_args(params: &Value, audio_dim: usize) -> Result<FaceUne
         audio_dim,
         style_input: false,
         aligned_audio: false,
+        posterior_classes: 0,
     };
     if let Some(d) = opt_str(params, "dec_model") {
         if d != "decoder_2layer_block_w_audio_new_layers" {
@@ -442,8 +443,14 @@ pub fn parse_args_yml(text: &str) -> Result<ImportedArgs> {
 // ---------------------------------------------------------------------------------------------
 // convert
 
-/// Audio width of a face checkpoint: from the embedded wav2vec2 if any, else the map's input.
+/// Audio width of a face checkpoint: the input of its phoneme posterior head if it has one,
+/// else the map's input.
 fn face_audio_dim(w: &WeightMap) -> Result<usize> {
+    if let Some(s) = w.shape(crate::models::face_unet::POSTERIOR) {
+        return s.get(1).copied().ok_or_else(|| Error::MissingTensor {
+            name: "audio_posterior.weight (rank 2)".into(),
+        });
+    }
     w.shape("audio_feature_map.weight")
         .and_then(|s| s.get(1).copied())
         .ok_or_else(|| Error::MissingTensor {
@@ -543,6 +550,7 @@ pub fn convert_checkpoint(
                         style_input: inf.style_input,
                         // Not visible in the tensors; official checkpoints are row-major.
                         aligned_audio: false,
+                        posterior_classes: inf.posterior_classes,
                     }
                 }
             };

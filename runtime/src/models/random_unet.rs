@@ -31,6 +31,7 @@ pub fn official_size_face_config(ch_multi: &[usize]) -> FaceUnetConfig {
         audio_dim: 768,
         style_input: false,
         aligned_audio: false,
+        posterior_classes: 0,
     }
 }
 
@@ -84,6 +85,7 @@ mod tests {
             audio_dim: 16,
             style_input: false,
             aligned_audio: false,
+            posterior_classes: 0,
         };
         let w = WeightMap::new(random_face_checkpoint(&face, 3).unwrap());
         let inf = FaceUnetConfig::infer_from_weights(&w).unwrap();
@@ -220,6 +222,85 @@ mod tests {
         assert!(e.contains("style_input"), "{e}");
         // A strict load refuses the tensor the configuration does not explain.
         assert!(FaceUnet::load(&cfg, &w, &Device::Cpu).is_err());
+    }
+
+    #[test]
+    fn posterior_audio_reads_only_the_class_probabilities() {
+        let dev = Device::Cpu;
+        let mut cfg = official_size_face_config(&[1, 2]);
+        (cfg.in_channel, cfg.out_channel, cfg.ch, cfg.audio_dim) = (6, 6, 8, 16);
+        cfg.posterior_classes = 5;
+        let mut t = random_face_checkpoint(&cfg, 2).unwrap();
+        assert_eq!(t["audio_feature_map.weight"].dims(), &[8, 5]);
+        let head_w = Tensor::from_vec(lcg(5 * 16, 3), (5, 16), &dev).unwrap();
+        t.insert("audio_posterior.weight".into(), (&head_w * 4.0).unwrap());
+        t.insert(
+            "audio_posterior.bias".into(),
+            Tensor::from_vec(lcg(5, 4), 5, &dev).unwrap(),
+        );
+        let w = WeightMap::new(t.clone());
+        let inf = FaceUnetConfig::infer_from_weights(&w).unwrap();
+        assert_eq!((inf.posterior_classes, inf.audio_dim), (5, 16));
+        cfg.cross_check(&w).unwrap();
+        let m = FaceUnet::load(&cfg, &w, &dev).unwrap();
+        let h = Tensor::from_vec(lcg(7 * 16, 5), (1, 7, 16), &dev).unwrap();
+        let got = m.map_audio(&h).unwrap();
+        // By hand: p = softmax(h·Wᵀ + b) per frame, then the map.
+        let logits = h
+            .broadcast_matmul(&t["audio_posterior.weight"].t().unwrap())
+            .unwrap()
+            .broadcast_add(&t["audio_posterior.bias"])
+            .unwrap();
+        let p = candle_nn::ops::softmax(&logits, candle_core::D::Minus1).unwrap();
+        let want = p
+            .broadcast_matmul(&t["audio_feature_map.weight"].t().unwrap())
+            .unwrap()
+            .broadcast_add(&t["audio_feature_map.bias"])
+            .unwrap();
+        let v = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let err = v(&got)
+            .iter()
+            .zip(v(&want))
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(
+            err < 1e-5,
+            "map_audio differs from softmax then map by {err}"
+        );
+        // Only the probabilities reach the model: a constant added to every logit changes
+        // nothing, a change of one class's logit does.
+        let shifted = |delta: Vec<f32>| {
+            let mut t2 = t.clone();
+            let b = Tensor::from_vec(delta, 5, &dev).unwrap();
+            let nb = (&t2["audio_posterior.bias"] + b).unwrap();
+            t2.insert("audio_posterior.bias".into(), nb);
+            let m2 = FaceUnet::load(&cfg, &WeightMap::new(t2), &dev).unwrap();
+            v(&m2.map_audio(&h).unwrap())
+        };
+        let base = v(&got);
+        let d_const = shifted(vec![3.0; 5])
+            .iter()
+            .zip(&base)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        let d_one = shifted(vec![3.0, 0.0, 0.0, 0.0, 0.0])
+            .iter()
+            .zip(&base)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(
+            d_const < 1e-5,
+            "a common logit shift changed the features by {d_const}"
+        );
+        assert!(
+            d_one > 1e-3,
+            "one class's logit did not change the features ({d_one})"
+        );
+        // A configuration without posteriors refuses the checkpoint, naming the option.
+        cfg.posterior_classes = 0;
+        let e = cfg.cross_check(&w).unwrap_err().to_string();
+        assert!(e.contains("posterior_classes"), "{e}");
+        assert!(FaceUnet::load(&cfg, &w, &dev).is_err());
     }
 
     /// Largest difference over the first 16 frames between a 64-frame input and its first 32

@@ -164,7 +164,13 @@ fn face_specs(cfg: &FaceUnetConfig) -> Result<Specs> {
         );
     }
     s.linear("decoder.out_embed", cfg.out_channel, ch, true, false);
-    s.linear("audio_feature_map", ch, cfg.audio_dim, true, false);
+    // With posteriors the map reads the class probabilities; the posterior head itself is the
+    // frozen encoder's, set as a buffer (`ParamSet::set_buffer`), not trained.
+    let map_in = match cfg.posterior_classes {
+        0 => cfg.audio_dim,
+        k => k,
+    };
+    s.linear("audio_feature_map", ch, map_in, true, false);
     Ok(s)
 }
 
@@ -238,14 +244,15 @@ impl ParamSet {
     }
 
     /// Weights read from a checkpoint: tensors under `encoder.`/`decoder.`/`audio_feature_map.`
-    /// become trainable except the position tables; everything else (an embedded
-    /// `audio_encoder.*`) is left out.
+    /// become trainable except the position tables; the phoneme posterior head
+    /// (`audio_posterior.*`) is kept frozen; everything else (an embedded `audio_encoder.*`)
+    /// is left out.
     pub fn from_tensors(tensors: &HashMap<String, Tensor>) -> Result<Self> {
         let mut vars = BTreeMap::new();
         let mut buffers = BTreeMap::new();
         for (k, t) in tensors {
             let t = t.to_dtype(DType::F32)?;
-            if k.ends_with(".pe") {
+            if k.ends_with(".pe") || k.starts_with("audio_posterior.") {
                 buffers.insert(k.clone(), t);
             } else if k.starts_with("encoder.")
                 || k.starts_with("decoder.")
@@ -260,6 +267,11 @@ impl ParamSet {
             ));
         }
         Ok(Self { vars, buffers })
+    }
+
+    /// Adds or replaces a frozen tensor (saved and loaded with the weights, never trained).
+    pub fn set_buffer(&mut self, name: &str, t: Tensor) {
+        self.buffers.insert(name.to_string(), t);
     }
 
     /// The current values as the loaders' weight map (sharing the variables' storage, so a

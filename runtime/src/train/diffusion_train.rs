@@ -18,7 +18,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use candle_core::{Device, Tensor};
+use candle_core::{DType, Device, Tensor};
 use candle_nn::ParamsAdamW;
 use facecast_protocol::{Group, GroupKind, Layout};
 use rand::{Rng, SeedableRng};
@@ -85,6 +85,10 @@ pub struct TrainConfig {
     /// Frame-aligned audio at the face's lower levels ([`FaceUnetConfig::aligned_audio`]).
     #[serde(default)]
     pub aligned_audio: bool,
+    /// The audio enters the face as the encoder's phoneme posteriors
+    /// ([`FaceUnetConfig::posterior_classes`]), through its frozen `lm_head`.
+    #[serde(default)]
+    pub audio_posteriors: bool,
 }
 
 impl Default for TrainConfig {
@@ -115,6 +119,7 @@ impl Default for TrainConfig {
             max_clips: 0,
             style_input: false,
             aligned_audio: false,
+            audio_posteriors: false,
         }
     }
 }
@@ -275,6 +280,40 @@ pub struct Prepared {
     pub head_mean: [f32; 3],
     pub head_std: [f32; 3],
     pub num_styles: usize,
+    /// The encoder's phoneme head, with [`TrainConfig::audio_posteriors`].
+    pub posterior: Option<Posterior>,
+}
+
+/// A frozen phoneme head `classes × hidden` (the encoder's `lm_head`).
+pub struct Posterior {
+    pub weight: Tensor,
+    pub bias: Tensor,
+    pub classes: usize,
+}
+
+impl Posterior {
+    /// The `lm_head` that `facecast train-encoder` saves with the encoder.
+    pub fn from_encoder(enc: &Encoder) -> Result<Self> {
+        let get = |n: &str| {
+            enc.tensors.get(n).ok_or_else(|| {
+                Error::InvalidInput(format!(
+                    "audio posteriors need the encoder's phoneme head `{n}`, which this encoder does not have (train one with facecast train-encoder)"
+                ))
+            })
+        };
+        let (w, b) = (get("lm_head.weight")?, get("lm_head.bias")?);
+        let hidden = enc.hidden_size();
+        match (w.dims(), b.dims()) {
+            (&[k, h], &[kb]) if h == hidden && kb == k && k > 0 => Ok(Self {
+                weight: w.to_dtype(DType::F32)?,
+                bias: b.to_dtype(DType::F32)?,
+                classes: k,
+            }),
+            (wd, bd) => Err(Error::InvalidInput(format!(
+                "the encoder's lm_head is {wd:?} + {bd:?}; expected [classes, {hidden}] + [classes]"
+            ))),
+        }
+    }
 }
 
 /// Face groups: every group of the dataset except the head's (`neck`) and FLAME's global
@@ -440,6 +479,10 @@ impl Prepared {
             head_mean,
             head_std,
             num_styles: ds.num_styles,
+            posterior: cfg
+                .audio_posteriors
+                .then(|| Posterior::from_encoder(enc))
+                .transpose()?,
         })
     }
 
@@ -781,6 +824,7 @@ pub fn face_config(prep: &Prepared, cfg: &TrainConfig) -> FaceUnetConfig {
         audio_dim: prep.hidden,
         style_input: cfg.style_input,
         aligned_audio: cfg.aligned_audio,
+        posterior_classes: prep.posterior.as_ref().map_or(0, |p| p.classes),
     }
 }
 
@@ -907,7 +951,11 @@ pub fn train(
     let sched = Schedule::new(NoiseSchedule::Cosine, cfg.diffusion_steps)?;
     let face_cfg = face_config(prep, cfg);
     let head_cfg = head_config(cfg);
-    let face = ParamSet::init_face(&face_cfg, cfg.diffusion_steps, cfg.seed, &dev)?;
+    let mut face = ParamSet::init_face(&face_cfg, cfg.diffusion_steps, cfg.seed, &dev)?;
+    if let Some(p) = &prep.posterior {
+        face.set_buffer("audio_posterior.weight", p.weight.clone());
+        face.set_buffer("audio_posterior.bias", p.bias.clone());
+    }
     let head = ParamSet::init_head(&head_cfg, cfg.diffusion_steps, cfg.seed ^ 0x4845_4144, &dev)?;
     let mut face_opt = AdamW::new(face.select(&[]), adam_params(cfg))?;
     let mut head_opt = AdamW::new(head.select(&[]), adam_params(cfg))?;
