@@ -18,7 +18,7 @@ pub struct TrainEncoderArgs {
     #[arg(long, short, required_unless_present = "evaluate")]
     pub out: Option<PathBuf>,
     /// Train nothing: measure the encoder in this folder (config.json, model.safetensors with
-    /// its lm_head, as train-encoder writes them) on the dataset's splits and print it.
+    /// its lm_head, as train-encoder writes them) on the dataset's splits and print the figures.
     #[arg(long, conflicts_with = "out")]
     pub evaluate: Option<PathBuf>,
     /// Hugging Face config.json of the encoder to train (default: the small built-in one).
@@ -59,8 +59,8 @@ pub struct TrainEncoderArgs {
     /// of ±9 dB and a ±6 dB high shelf), for speakers and channels the corpus lacks.
     #[arg(long, default_value_t = 0.0)]
     pub eq_prob: f64,
-    /// wav2vec2's time masking while training: the expected share of frames that start a
-    /// masked span of the projected features (`mask_time_prob`; 0 = off).
+    /// wav2vec2's time masking while training (`mask_time_prob`; 0 = off): about this share
+    /// of the projected feature frames is zeroed, in spans of --time-mask-len frames.
     #[arg(long, default_value_t = 0.0)]
     pub time_mask_prob: f64,
     /// Frames per masked span (`mask_time_length`).

@@ -12,7 +12,8 @@ use crate::{Error, Result};
 pub struct EncoderAugment {
     /// Probability that a crop goes through a random equaliser ([`random_eq`]).
     pub eq_prob: f64,
-    /// wav2vec2's `mask_time_prob`: expected share of frames that start a masked span.
+    /// wav2vec2's `mask_time_prob`: about this share of the frames is masked (before spans
+    /// overlap), in spans of `time_mask_len`.
     pub time_mask_prob: f64,
     /// Frames per masked span (`mask_time_length`).
     pub time_mask_len: usize,
