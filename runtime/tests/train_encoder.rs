@@ -242,15 +242,16 @@ fn gradients_reach_every_parameter_and_steps_lower_the_loss() {
     assert!(last < 0.6 * l0, "loss {l0} -> {last} after 21 steps");
 }
 
-#[test]
-fn saved_weights_load_into_inference_model_with_identical_outputs() {
+/// A tiny encoder trained `steps` steps on the fixed batch, saved as train-encoder saves
+/// it (config.json, model.safetensors with the head) in a fresh temporary folder.
+fn saved_encoder(name: &str, steps: usize) -> (std::path::PathBuf, EncoderTrainer) {
     let cfg = tiny_cfg();
     let (a, l) = fixed_batch(&cfg);
     let mut tr = EncoderTrainer::new(&cfg, opts(), 5).unwrap();
-    for _ in 0..3 {
+    for _ in 0..steps {
         tr.step(&a, &l, None).unwrap();
     }
-    let dir = std::env::temp_dir().join(format!("facecast_train_encoder_{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("facecast_{name}_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(
         dir.join("config.json"),
@@ -260,6 +261,14 @@ fn saved_weights_load_into_inference_model_with_identical_outputs() {
     tr.model
         .save(&dir.join("model.safetensors"), &tr.head_tensors())
         .unwrap();
+    (dir, tr)
+}
+
+#[test]
+fn saved_weights_load_into_inference_model_with_identical_outputs() {
+    let cfg = tiny_cfg();
+    let (a, _) = fixed_batch(&cfg);
+    let (dir, tr) = saved_encoder("train_encoder", 3);
     let inf = Wav2Vec2Model::from_pretrained_dir(&dir).unwrap();
     let back = Wav2Vec2Config::from_hf_json(dir.join("config.json")).unwrap();
     assert_eq!(back.conv_dim, cfg.conv_dim);
@@ -326,21 +335,7 @@ fn bilabial_runs_count_each_run_once_with_one_frame_of_tolerance() {
 #[test]
 fn measure_reads_a_saved_encoder_and_splits_test_voice_by_voice() {
     let cfg = tiny_cfg();
-    let (a, l) = fixed_batch(&cfg);
-    let mut tr = EncoderTrainer::new(&cfg, opts(), 5).unwrap();
-    for _ in 0..5 {
-        tr.step(&a, &l, None).unwrap();
-    }
-    let dir = std::env::temp_dir().join(format!("facecast_measure_encoder_{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(
-        dir.join("config.json"),
-        serde_json::to_string(&hf_config_json(&cfg)).unwrap(),
-    )
-    .unwrap();
-    tr.model
-        .save(&dir.join("model.safetensors"), &tr.head_tensors())
-        .unwrap();
+    let (dir, tr) = saved_encoder("measure_encoder", 5);
     let utt = |id: &str, voice: &str, f: f32| {
         let n = 1610;
         let audio: Vec<f32> = (0..n).map(|i| (i as f32 * f).sin()).collect();
