@@ -69,6 +69,15 @@ impl FaceUnetConfig {
         self.ch_multi.len() - 1
     }
 
+    /// Input width of `audio_feature_map`: the posterior classes when the audio enters as
+    /// posteriors, else the hidden width.
+    pub fn audio_map_input(&self) -> usize {
+        match self.posterior_classes {
+            0 => self.audio_dim,
+            k => k,
+        }
+    }
+
     /// Rejects configurations the official code cannot run.
     pub fn validate(&self) -> Result<()> {
         level_widths(self.ch, &self.ch_multi)?;
@@ -262,6 +271,7 @@ pub struct FaceUnet {
 const STYLE_EMBED: &str = "encoder.style_embed.weight";
 /// Name of the phoneme head that makes posteriors ([`FaceUnetConfig::posterior_classes`]).
 pub const POSTERIOR: &str = "audio_posterior.weight";
+pub const POSTERIOR_BIAS: &str = "audio_posterior.bias";
 
 impl FaceUnet {
     /// The motion input and output projections (15069 wide on the official model, most of
@@ -361,10 +371,8 @@ impl FaceUnet {
                 dev,
             )?),
         };
-        let map_in = audio_posterior
-            .as_ref()
-            .map_or(cfg.audio_dim, |_| cfg.posterior_classes);
-        let audio_feature_map = FrameLinear::load("audio_feature_map", map_in, ch, true, w, dev)?;
+        let audio_feature_map =
+            FrameLinear::load("audio_feature_map", cfg.audio_map_input(), ch, true, w, dev)?;
         w.ensure_all_used(&[
             "encoder.",
             "decoder.",

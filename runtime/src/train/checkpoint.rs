@@ -166,11 +166,7 @@ fn face_specs(cfg: &FaceUnetConfig) -> Result<Specs> {
     s.linear("decoder.out_embed", cfg.out_channel, ch, true, false);
     // With posteriors the map reads the class probabilities; the posterior head itself is the
     // frozen encoder's, set as a buffer (`ParamSet::set_buffer`), not trained.
-    let map_in = match cfg.posterior_classes {
-        0 => cfg.audio_dim,
-        k => k,
-    };
-    s.linear("audio_feature_map", ch, map_in, true, false);
+    s.linear("audio_feature_map", ch, cfg.audio_map_input(), true, false);
     Ok(s)
 }
 

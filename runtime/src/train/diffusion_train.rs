@@ -30,7 +30,7 @@ use super::checkpoint::{load_tensors, save_tensors, AdamW, ParamSet};
 use super::dataset::{channels_of, select_channels, ClipEntry, Dataset, Split};
 use crate::diffusion::schedule::Schedule;
 use crate::diffusion::{DiffusionConfig, NoiseConfig, NoiseSchedule, VarianceType};
-use crate::models::face_unet::{FaceUnet, FaceUnetConfig};
+use crate::models::face_unet::{FaceUnet, FaceUnetConfig, POSTERIOR, POSTERIOR_BIAS};
 use crate::models::head_unet::{HeadUnet, HeadUnetConfig};
 use crate::models::manifest::{
     read_tensors, ModelKind, ModelManifest, MANIFEST_FORMAT, MANIFEST_VERSION,
@@ -953,8 +953,8 @@ pub fn train(
     let head_cfg = head_config(cfg);
     let mut face = ParamSet::init_face(&face_cfg, cfg.diffusion_steps, cfg.seed, &dev)?;
     if let Some(p) = &prep.posterior {
-        face.set_buffer("audio_posterior.weight", p.weight.clone());
-        face.set_buffer("audio_posterior.bias", p.bias.clone());
+        face.set_buffer(POSTERIOR, p.weight.clone());
+        face.set_buffer(POSTERIOR_BIAS, p.bias.clone());
     }
     let head = ParamSet::init_head(&head_cfg, cfg.diffusion_steps, cfg.seed ^ 0x4845_4144, &dev)?;
     let mut face_opt = AdamW::new(face.select(&[]), adam_params(cfg))?;

@@ -609,6 +609,7 @@ pub struct VoiceFigures {
     pub voice: String,
     pub clips: usize,
     pub frames: usize,
+    pub correct: usize,
     pub accuracy: f64,
     pub bilabial_runs: usize,
     pub bilabials_found: usize,
@@ -640,6 +641,7 @@ pub fn figures_by_voice(
             voice: v.to_string(),
             clips,
             frames,
+            correct,
             accuracy: correct as f64 / frames.max(1) as f64,
             bilabial_runs: runs,
             bilabials_found: found,
@@ -921,14 +923,23 @@ pub fn measure(dir: &Path, corpus: &PhonemeCorpus, video_fps: Option<f64>) -> Re
     let vid = |u: &[Utterance]| -> Result<Option<f64>> {
         video_fps.map(|fps| acc(&m, w, b, u, Some(fps))).transpose()
     };
+    // The by-voice figures hold test_voice's accuracy in their order: not predicted twice.
+    let by_voice = figures_by_voice(&m, w, b, &corpus.test_voice, video_fps)?;
+    let (correct, frames) = by_voice
+        .iter()
+        .fold((0, 0), |(c, t), v| (c + v.correct, t + v.frames));
+    let by_voice_accuracy = correct as f64 / frames.max(1) as f64;
     Ok(Figures {
         validation_accuracy: acc(&m, w, b, &corpus.validation, None)?,
         test_accuracy: acc(&m, w, b, &corpus.test, None)?,
-        test_voice_accuracy: acc(&m, w, b, &corpus.test_voice, None)?,
+        test_voice_accuracy: match video_fps {
+            None => by_voice_accuracy,
+            Some(_) => acc(&m, w, b, &corpus.test_voice, None)?,
+        },
         video_fps,
         validation_accuracy_video: vid(&corpus.validation)?,
         test_accuracy_video: vid(&corpus.test)?,
-        test_voice_accuracy_video: vid(&corpus.test_voice)?,
-        test_voice_by_voice: figures_by_voice(&m, w, b, &corpus.test_voice, video_fps)?,
+        test_voice_accuracy_video: video_fps.map(|_| by_voice_accuracy),
+        test_voice_by_voice: by_voice,
     })
 }
