@@ -17,8 +17,9 @@ use facecast_runtime::synth::{Holistic, SynthOptions};
 use facecast_runtime::train::checkpoint::{load_tensors, AdamW, ParamSet};
 use facecast_runtime::train::dataset::{channels_of, frames_for_samples, Dataset, Split};
 use facecast_runtime::train::diffusion_train::{
-    face_config, face_loss, finetune, head_config, head_loss, train, train_batch, train_model,
-    Encoder, FinetuneConfig, Part, Prepared, RunPaths, TrainConfig, FINETUNE_PREFIXES,
+    face_config, face_loss, finetune, head_config, head_loss, tempering, train, train_batch,
+    train_model, validation_batches, Encoder, FinetuneConfig, Part, Prepared, RunPaths,
+    TrainConfig, FINETUNE_PREFIXES,
 };
 
 fn tmp(name: &str) -> PathBuf {
@@ -312,6 +313,117 @@ fn window_min_draws_each_steps_face_window_from_the_range() {
 }
 
 #[test]
+fn posterior_tempering_draws_a_temperature_per_face_sample_on_its_own_stream() {
+    let plain = tiny_cfg();
+    let cfg = TrainConfig {
+        audio_posteriors: true,
+        posterior_tempering: 2.5,
+        batch: 8,
+        ..tiny_cfg()
+    };
+    cfg.validate().unwrap();
+    let (prep, _) = prepared("tempering", &plain);
+    let dev = Device::Cpu;
+    assert!(tempering(&plain, 0).is_none(), "1 is off");
+    let all: Vec<f32> = (0..200).flat_map(|s| tempering(&cfg, s).unwrap()).collect();
+    assert_eq!(all.len(), 200 * 8);
+    // 1/τ with τ in [1, 2.5]; about half the samples tempered, over the whole range.
+    assert!(
+        all.iter().all(|&v| (0.4 - 1e-6..=1.0).contains(&v)),
+        "{all:?}"
+    );
+    let tempered: Vec<f32> = all.iter().copied().filter(|&v| v < 1.0).collect();
+    let share = tempered.len() as f64 / all.len() as f64;
+    assert!((0.45..0.55).contains(&share), "tempered share {share}");
+    let lo = tempered.iter().copied().fold(1f32, f32::min);
+    let hi = tempered.iter().copied().fold(0f32, f32::max);
+    assert!(lo < 0.42 && hi > 0.95, "1/τ from {lo} to {hi}");
+    let shares = |p: f64| {
+        let c = TrainConfig {
+            posterior_tempering_share: p,
+            ..cfg.clone()
+        };
+        (0..50)
+            .flat_map(|s| tempering(&c, s).unwrap())
+            .filter(|&v| v < 1.0)
+            .count()
+    };
+    assert_eq!((shares(0.0), shares(1.0)), (0, 50 * 8));
+    // Deterministic per step and seed; another step or seed draws others.
+    assert_eq!(tempering(&cfg, 3), tempering(&cfg, 3));
+    assert_ne!(tempering(&cfg, 3), tempering(&cfg, 4));
+    let other = TrainConfig {
+        seed: 8,
+        ..cfg.clone()
+    };
+    assert_ne!(tempering(&cfg, 3), tempering(&other, 3));
+    // The batch carries it for the face only, and everything else is the untempered batch.
+    let v = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let untempered = TrainConfig {
+        posterior_tempering: 1.0,
+        ..cfg.clone()
+    };
+    for step in [0, 5] {
+        let a = train_batch(&prep, &cfg, Part::Face, step, None, &dev).unwrap();
+        let b = train_batch(&prep, &untempered, Part::Face, step, None, &dev).unwrap();
+        assert_eq!(
+            v(a.inv_tau.as_ref().unwrap()),
+            tempering(&cfg, step).unwrap()
+        );
+        assert!(b.inv_tau.is_none());
+        for (x, y) in [
+            (&a.x0, &b.x0),
+            (&a.noise, &b.noise),
+            (&a.hidden, &b.hidden),
+            (&a.keep_audio, &b.keep_audio),
+        ] {
+            assert_eq!(v(x), v(y), "step {step}");
+        }
+        assert_eq!(a.t, b.t);
+        assert!(train_batch(&prep, &cfg, Part::Head, step, None, &dev)
+            .unwrap()
+            .inv_tau
+            .is_none());
+    }
+    let val = validation_batches(&prep, &cfg, Part::Face, None, &dev).unwrap();
+    assert!(!val.is_empty() && val.iter().all(|b| b.inv_tau.is_none()));
+    // Bad settings are refused by name.
+    for (bad, name) in [
+        (
+            TrainConfig {
+                posterior_tempering: 0.5,
+                ..cfg.clone()
+            },
+            "posterior tempering 0.5",
+        ),
+        (
+            TrainConfig {
+                posterior_tempering: f64::NAN,
+                ..cfg.clone()
+            },
+            "posterior tempering NaN",
+        ),
+        (
+            TrainConfig {
+                posterior_tempering_share: 1.5,
+                ..cfg.clone()
+            },
+            "posterior_tempering_share 1.5",
+        ),
+        (
+            TrainConfig {
+                audio_posteriors: false,
+                ..cfg.clone()
+            },
+            "audio_posteriors",
+        ),
+    ] {
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains(name), "{e}");
+    }
+}
+
+#[test]
 fn training_steps_overfit_a_fixed_batch() {
     let cfg = TrainConfig {
         cond_drop: 0.0,
@@ -541,6 +653,7 @@ fn trained_model_renders_and_finetunes(extensions: bool) {
         style_input: extensions,
         aligned_audio: extensions,
         audio_posteriors: extensions,
+        posterior_tempering: if extensions { 2.5 } else { 1.0 },
         ..tiny_cfg()
     };
     if extensions {

@@ -92,6 +92,14 @@ pub struct TrainArgs {
     /// train-encoder).
     #[arg(long)]
     pub audio_posteriors: bool,
+    /// With --audio-posteriors: on a share of the face's training samples, divide the posterior
+    /// logits by a temperature drawn from 1 to MAX, so the face also learns to follow the less
+    /// certain posteriors of unheard voices (facecast's extension; 1 = off).
+    #[arg(long, value_name = "MAX", default_value_t = 1.0)]
+    pub posterior_tempering: f64,
+    /// Share of the face's training samples that --posterior-tempering tempers.
+    #[arg(long, value_name = "P", default_value_t = 0.5)]
+    pub posterior_tempering_share: f64,
     /// Continue from OUT/checkpoint (same options required).
     #[arg(long)]
     pub resume: bool,
@@ -129,6 +137,8 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         style_input: a.style_input,
         aligned_audio: a.aligned_audio,
         audio_posteriors: a.audio_posteriors,
+        posterior_tempering: a.posterior_tempering,
+        posterior_tempering_share: a.posterior_tempering_share,
         ..TrainConfig::default()
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;

@@ -408,6 +408,13 @@ impl FaceUnet {
     /// `audio_feature_map`: wav2vec2 hidden states `(B, T, audio_dim)` → denoiser features
     /// `(B, T, ch)`, through the phoneme posteriors when the model has them.
     pub fn map_audio(&self, hidden: &Tensor) -> Result<Tensor> {
+        self.map_audio_tempered(hidden, None)
+    }
+
+    /// [`Self::map_audio`] with the posterior logits of batch item `b` multiplied by
+    /// `inv_tau[b]` (`(B, 1, 1)`, i.e. divided by a temperature τ) before the softmax. Training
+    /// uses it so the face also learns from less certain posteriors; `None` is `map_audio`.
+    pub fn map_audio_tempered(&self, hidden: &Tensor, inv_tau: Option<&Tensor>) -> Result<Tensor> {
         check_btc(
             "wav2vec2 hidden states",
             hidden,
@@ -415,10 +422,18 @@ impl FaceUnet {
             None,
             self.cfg.audio_dim,
         )?;
-        match &self.audio_posterior {
-            None => self.audio_feature_map.forward(hidden),
-            Some(head) => {
-                let p = candle_nn::ops::softmax(&head.forward(hidden)?, candle_core::D::Minus1)?;
+        match (&self.audio_posterior, inv_tau) {
+            (None, None) => self.audio_feature_map.forward(hidden),
+            (None, Some(_)) => Err(Error::Config(
+                "posterior tempering needs a face that reads phoneme posteriors (posterior_classes)"
+                    .into(),
+            )),
+            (Some(head), inv_tau) => {
+                let mut logits = head.forward(hidden)?;
+                if let Some(s) = inv_tau {
+                    logits = logits.broadcast_mul(s)?;
+                }
+                let p = candle_nn::ops::softmax(&logits, candle_core::D::Minus1)?;
                 self.audio_feature_map.forward(&p)
             }
         }

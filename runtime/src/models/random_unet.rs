@@ -296,11 +296,57 @@ mod tests {
             d_one > 1e-3,
             "one class's logit did not change the features ({d_one})"
         );
+        // Tempering, per batch item: 1/τ = 1 is map_audio; 1/τ = 0.25 is the same as a
+        // posterior head with its weights and bias scaled by 0.25; 1/τ = 0 is the uniform
+        // posterior.
+        let h3 = Tensor::cat(&[&h, &h, &h], 0).unwrap();
+        let inv_tau = Tensor::from_vec(vec![1f32, 0.25, 0.0], (3, 1, 1), &dev).unwrap();
+        let tempered = m.map_audio_tempered(&h3, Some(&inv_tau)).unwrap();
+        let item = |i: usize| v(&tempered.narrow(0, i, 1).unwrap());
+        let max_diff = |a: &[f32], b: &[f32]| {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0f32, f32::max)
+        };
+        let d = max_diff(&item(0), &base);
+        assert!(d < 1e-6, "1/τ = 1 differs from map_audio by {d}");
+        let mut t4 = t.clone();
+        for n in ["audio_posterior.weight", "audio_posterior.bias"] {
+            let scaled = (&t4[n] * 0.25).unwrap();
+            t4.insert(n.into(), scaled);
+        }
+        let m4 = FaceUnet::load(&cfg, &WeightMap::new(t4), &dev).unwrap();
+        let d = max_diff(&item(1), &v(&m4.map_audio(&h).unwrap()));
+        assert!(d < 1e-5, "1/τ = 0.25 differs from a scaled head by {d}");
+        assert!(
+            max_diff(&item(1), &base) > 1e-3,
+            "tempering changed nothing"
+        );
+        let uniform = Tensor::full(0.2f32, (1, 7, 5), &dev).unwrap();
+        let want = uniform
+            .broadcast_matmul(&t["audio_feature_map.weight"].t().unwrap())
+            .unwrap()
+            .broadcast_add(&t["audio_feature_map.bias"])
+            .unwrap();
+        let d = max_diff(&item(2), &v(&want));
+        assert!(
+            d < 1e-5,
+            "1/τ = 0 differs from the uniform posterior by {d}"
+        );
         // A configuration without posteriors refuses the checkpoint, naming the option.
         cfg.posterior_classes = 0;
         let e = cfg.cross_check(&w).unwrap_err().to_string();
         assert!(e.contains("posterior_classes"), "{e}");
         assert!(FaceUnet::load(&cfg, &w, &dev).is_err());
+        // ... and a face without posteriors has nothing to temper.
+        let plain = WeightMap::new(random_face_checkpoint(&cfg, 2).unwrap());
+        let e = FaceUnet::load(&cfg, &plain, &dev)
+            .unwrap()
+            .map_audio_tempered(&h, Some(&inv_tau.narrow(0, 0, 1).unwrap()))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("posterior_classes"), "{e}");
     }
 
     /// Largest difference over the first 16 frames between a 64-frame input and its first 32

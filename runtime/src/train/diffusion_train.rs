@@ -89,6 +89,22 @@ pub struct TrainConfig {
     /// ([`FaceUnetConfig::posterior_classes`]), through its frozen `lm_head`.
     #[serde(default)]
     pub audio_posteriors: bool,
+    /// With `audio_posteriors`: on a share (`posterior_tempering_share`) of the face's training
+    /// samples the posterior logits are divided by τ ~ U(1, this) before the softmax, so the
+    /// face also learns to follow the less certain posteriors of voices it has not heard.
+    /// 1 is off; validation never tempers.
+    #[serde(default = "no_tempering")]
+    pub posterior_tempering: f64,
+    #[serde(default = "half")]
+    pub posterior_tempering_share: f64,
+}
+
+fn no_tempering() -> f64 {
+    1.0
+}
+
+fn half() -> f64 {
+    0.5
 }
 
 impl Default for TrainConfig {
@@ -120,6 +136,8 @@ impl Default for TrainConfig {
             style_input: false,
             aligned_audio: false,
             audio_posteriors: false,
+            posterior_tempering: no_tempering(),
+            posterior_tempering_share: half(),
         }
     }
 }
@@ -140,10 +158,23 @@ impl TrainConfig {
             ("cond_drop", self.cond_drop),
             ("guide_prob", self.guide_prob),
             ("mask_frame_prob", self.mask_frame_prob),
+            ("posterior_tempering_share", self.posterior_tempering_share),
         ] {
             if !(0.0..=1.0).contains(&p) {
                 return bad(format!("{n} {p} must be within [0, 1]"));
             }
+        }
+        if !(self.posterior_tempering.is_finite() && self.posterior_tempering >= 1.0) {
+            return bad(format!(
+                "posterior tempering {} must be a temperature of at least 1 (1 is off)",
+                self.posterior_tempering
+            ));
+        }
+        if self.posterior_tempering > 1.0 && !self.audio_posteriors {
+            return bad(
+                "posterior tempering needs the face to read phoneme posteriors (audio_posteriors)"
+                    .into(),
+            );
         }
         let f = self.face_multiple();
         if !self.window.is_multiple_of(f) {
@@ -502,6 +533,9 @@ pub struct Batch {
     pub keep_audio: Tensor,
     /// `(B, T, 1)`: 1 at known frames (head only; zeros for the face).
     pub known: Tensor,
+    /// `(B, 1, 1)`: 1/τ for the face's posterior logits ([`TrainConfig::posterior_tempering`]);
+    /// `None` when nothing is tempered.
+    pub inv_tau: Option<Tensor>,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -613,7 +647,28 @@ fn make_batch(
         t,
         keep_audio: Tensor::from_vec(keep, (b, 1, 1), dev)?,
         known: Tensor::from_vec(known, (b, window, 1), dev)?,
+        inv_tau: None,
     })
+}
+
+/// 1/τ per face sample of step `step` ([`TrainConfig::posterior_tempering`]), from its own
+/// random stream so that the rest of the batch is the same with and without tempering.
+pub fn tempering(cfg: &TrainConfig, step: usize) -> Option<Vec<f32>> {
+    if cfg.posterior_tempering <= 1.0 {
+        return None;
+    }
+    let mut rng = step_rng(cfg.seed ^ 0x0074_6175, Part::Face, step);
+    Some(
+        (0..cfg.batch)
+            .map(|_| {
+                if rng.random_bool(cfg.posterior_tempering_share) {
+                    1.0 / rng.random_range(1.0..=cfg.posterior_tempering) as f32
+                } else {
+                    1.0
+                }
+            })
+            .collect(),
+    )
 }
 
 /// The training batch of step `step` (a pure function of the seed and the step).
@@ -656,7 +711,7 @@ pub fn train_batch(
             }
         }
     }
-    make_batch(
+    let mut b = make_batch(
         prep,
         &prep.train,
         &picks,
@@ -668,7 +723,13 @@ pub fn train_batch(
         fixed_style,
         &mut rng,
         dev,
-    )
+    )?;
+    if part == Part::Face {
+        if let Some(s) = tempering(cfg, step) {
+            b.inv_tau = Some(Tensor::from_vec(s, (cfg.batch, 1, 1), dev)?);
+        }
+    }
+    Ok(b)
 }
 
 /// Fixed validation batches: the first window of every validation clip long enough, timesteps
@@ -766,7 +827,9 @@ impl Loss {
 /// Face: `mean((x̂0 − x0)²) + λ_vel·mean((Δx̂0 − Δx0)²)`.
 pub fn face_loss(model: &FaceUnet, sched: &Schedule, b: &Batch, vel_weight: f64) -> Result<Loss> {
     let x_t = q_sample(sched, b)?;
-    let feat = model.map_audio(&b.hidden)?.broadcast_mul(&b.keep_audio)?;
+    let feat = model
+        .map_audio_tempered(&b.hidden, b.inv_tau.as_ref())?
+        .broadcast_mul(&b.keep_audio)?;
     let pred = model.forward(&x_t, &b.t, &feat, &b.one_hot)?;
     let simple = mse(&pred, &b.x0)?;
     let vel = mse(&velocity(&pred)?, &velocity(&b.x0)?)?;
