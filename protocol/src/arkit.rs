@@ -80,6 +80,45 @@ pub fn arkit_index(name: &str) -> Option<usize> {
         .position(|n| n.eq_ignore_ascii_case(name))
 }
 
+/// Lip gap below which a frame's lips count as closed (facecast's evaluation and training).
+pub const CLOSED_LIP_GAP: f32 = 0.05;
+
+/// The ARKit channels that say how far apart the lips are, at their positions in a frame row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LipChannels {
+    /// `jawOpen`.
+    pub jaw_open: usize,
+    /// `mouthClose`.
+    pub mouth_close: usize,
+    /// `mouthLowerDownLeft`, `mouthLowerDownRight`.
+    pub lower_down: [usize; 2],
+    /// `mouthUpperUpLeft`, `mouthUpperUpRight`.
+    pub upper_up: [usize; 2],
+}
+
+impl LipChannels {
+    /// The lip channels of `layout`'s ARKit group; `None` without one.
+    pub fn of(layout: &crate::Layout) -> Option<Self> {
+        let r = layout.range(crate::GroupKind::Arkit)?;
+        let at = |n: &str| arkit_index(n).map(|i| r.start + i);
+        Some(Self {
+            jaw_open: at("jawOpen")?,
+            mouth_close: at("mouthClose")?,
+            lower_down: [at("mouthLowerDownLeft")?, at("mouthLowerDownRight")?],
+            upper_up: [at("mouthUpperUpLeft")?, at("mouthUpperUpRight")?],
+        })
+    }
+
+    /// Lip gap of a frame row, in blendshape units: the jaw opens the lips unless mouthClose
+    /// seals them against it; lowering the lower lip or raising the upper lip opens them
+    /// further. `max(0, jawOpen − mouthClose) + ½·mean(mouthLowerDown) + ½·mean(mouthUpperUp)`.
+    pub fn gap(&self, row: &[f32]) -> f32 {
+        (row[self.jaw_open] - row[self.mouth_close]).max(0.0)
+            + 0.25 * (row[self.lower_down[0]] + row[self.lower_down[1]])
+            + 0.25 * (row[self.upper_up[0]] + row[self.upper_up[1]])
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -103,5 +142,30 @@ mod tests {
         assert_eq!(arkit_index("JawOpen"), Some(17));
         assert_eq!(arkit_index("MOUTHCLOSE"), Some(18));
         assert_eq!(arkit_index("jaw_open"), None);
+    }
+
+    #[test]
+    fn lip_gap_reads_the_arkit_group_where_it_lies() {
+        use crate::{Group, Layout};
+        // Jaw (3) then ARKit: the ARKit channels start at 3.
+        let layout = Layout::new(vec![Group::Jaw, Group::Arkit]).unwrap();
+        let c = LipChannels::of(&layout).unwrap();
+        assert_eq!((c.jaw_open, c.mouth_close), (3 + 17, 3 + 18));
+        let mut row = vec![0f32; layout.len()];
+        row[c.jaw_open] = 0.4;
+        row[c.mouth_close] = 0.3;
+        assert!((c.gap(&row) - 0.1).abs() < 1e-6);
+        // mouthClose beyond the jaw seals the lips, it does not make the gap negative.
+        row[c.mouth_close] = 0.6;
+        assert_eq!(c.gap(&row), 0.0);
+        for (i, k) in [c.lower_down, c.upper_up].concat().into_iter().enumerate() {
+            row[k] = 0.1 * (i + 1) as f32;
+        }
+        assert!((c.gap(&row) - 0.25 * (0.1 + 0.2 + 0.3 + 0.4)).abs() < 1e-6);
+        assert!(c.gap(&row) > CLOSED_LIP_GAP);
+        assert_eq!(
+            LipChannels::of(&Layout::new(vec![Group::Jaw]).unwrap()),
+            None
+        );
     }
 }

@@ -16,7 +16,9 @@ pub mod layout;
 pub mod osc;
 pub mod recording;
 
-pub use arkit::{arkit_index, arkit_pascal_name, ARKIT_COUNT, ARKIT_NAMES};
+pub use arkit::{
+    arkit_index, arkit_pascal_name, LipChannels, ARKIT_COUNT, ARKIT_NAMES, CLOSED_LIP_GAP,
+};
 pub use error::{Error, Result};
 pub use frame::{frame_time, Frame, FPS};
 pub use layout::{Group, GroupKind, Layout};

@@ -8,7 +8,9 @@ use std::sync::Arc;
 
 use candle_core::{Device, Tensor, Var};
 use candle_nn::{Optimizer, ParamsAdamW};
-use facecast_protocol::{Frame, Group, GroupKind, Layout, Recording, RecordingHeader};
+use facecast_protocol::{
+    Frame, Group, GroupKind, Layout, LipChannels, Recording, RecordingHeader, CLOSED_LIP_GAP,
+};
 use facecast_runtime::audio::write_wav_mono;
 use facecast_runtime::diffusion::{NoiseSchedule, Sampling, Schedule};
 use facecast_runtime::models::face_unet::FaceUnet;
@@ -50,7 +52,8 @@ fn write_clip(dir: &Path, id: &str, seconds: f64, phase: f64, frames_delta: isiz
     h.sample_rate = Some(16000);
     let mut rec = Recording::new(h).unwrap();
     let frames = (frames_for_samples(n) as isize + frames_delta) as usize;
-    let jaw_open = 3 + 3 + 24; // neck (3), jaw (3), then ARKit index 24 = jawOpen
+    // Neck (3), jaw (3), then the ARKit shapes, where mouthClose follows jawOpen.
+    let jaw_open = 3 + 3 + facecast_protocol::arkit_index("jawOpen").unwrap();
     for k in 0..frames {
         let t = k as f64 / 30.0;
         let mut v = vec![0f32; 58];
@@ -59,7 +62,7 @@ fn write_clip(dir: &Path, id: &str, seconds: f64, phase: f64, frames_delta: isiz
         let o = env(t) as f32 * 0.6;
         v[3] = 0.3 * o;
         v[jaw_open] = o;
-        v[jaw_open + 1] = 0.2 * (1.0 - o); // another channel anti-correlated
+        v[jaw_open + 1] = 0.2 * (1.0 - o); // mouthClose: the lips close where the jaw is nearly shut
         rec.push(Frame::new(lay.clone(), k as u64, t, v).unwrap())
             .unwrap();
     }
@@ -149,7 +152,8 @@ fn dataset_reader_reads_splits_audio_motion_and_groups() {
     assert_eq!(d.audio.len(), 48000);
     assert_eq!(d.frames, frames_for_samples(48000));
     assert_eq!(d.motion.len(), d.frames * 58);
-    assert!((d.motion[3] - 0.3 * d.motion[30]).abs() < 1e-6);
+    // The jaw rotation (channel 3) is 0.3 × jawOpen (neck 3, jaw 3, ARKit index 17).
+    assert!((d.motion[3] - 0.3 * d.motion[3 + 3 + 17]).abs() < 1e-6);
     let ph = ds.phonemes(c).unwrap().unwrap();
     assert_eq!(ph[1].phoneme, "P");
     assert!(ds
@@ -420,6 +424,120 @@ fn posterior_tempering_draws_a_temperature_per_face_sample_on_its_own_stream() {
     ] {
         let e = bad.validate().unwrap_err().to_string();
         assert!(e.contains(name), "{e}");
+    }
+}
+
+#[test]
+fn closure_weight_weights_the_x0_loss_at_the_targets_closed_lip_frames() {
+    let cfg = TrainConfig {
+        closure_weight: 4.0,
+        cond_drop: 0.0,
+        ..tiny_cfg()
+    };
+    cfg.validate().unwrap();
+    let (prep, _) = prepared("closure-weight", &cfg);
+    let lips = LipChannels::of(&prep.face_layout).unwrap();
+    let fc = prep.face_channels();
+    let closed_row = |row: &[f32]| {
+        let abs: Vec<f32> = row
+            .iter()
+            .zip(&prep.face_template)
+            .map(|(v, t)| v + t)
+            .collect();
+        lips.gap(&abs) < CLOSED_LIP_GAP
+    };
+    // Per clip frame: the target's lips (motion = template + stored displacement), both kinds
+    // present.
+    for c in prep.train.iter().chain(&prep.val) {
+        let want: Vec<bool> = c.face.chunks(fc).map(closed_row).collect();
+        assert_eq!(c.closed, want, "{}", c.id);
+        let n = want.iter().filter(|&&x| x).count();
+        assert!(
+            n > 5 && n < c.frames - 5,
+            "{}: {n} of {} closed",
+            c.id,
+            c.frames
+        );
+    }
+    let dev = Device::Cpu;
+    let v = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let b = train_batch(&prep, &cfg, Part::Face, 2, None, &dev).unwrap();
+    let w = v(b.frame_weight.as_ref().unwrap());
+    let frames: Vec<bool> = v(&b.x0).chunks(fc).map(closed_row).collect();
+    assert_eq!(w.len(), frames.len());
+    for (w, closed) in w.iter().zip(&frames) {
+        assert_eq!(*w, if *closed { 4.0 } else { 1.0 });
+    }
+    let plain = TrainConfig {
+        closure_weight: 1.0,
+        ..cfg.clone()
+    };
+    assert!(train_batch(&prep, &plain, Part::Face, 2, None, &dev)
+        .unwrap()
+        .frame_weight
+        .is_none());
+    assert!(train_batch(&prep, &cfg, Part::Head, 2, None, &dev)
+        .unwrap()
+        .frame_weight
+        .is_none());
+    assert!(validation_batches(&prep, &cfg, Part::Face, None, &dev)
+        .unwrap()
+        .iter()
+        .all(|b| b.frame_weight.is_none()));
+    // The weighted mean: all-ones weights are the plain mean, weight on item 0 only is item
+    // 0's own loss, the closure weights change it.
+    let fcfg = face_config(&prep, &cfg);
+    let params = ParamSet::init_face(&fcfg, cfg.diffusion_steps, 1, &dev).unwrap();
+    let m = FaceUnet::load(&fcfg, &params.weights(), &dev).unwrap();
+    let sched = Schedule::new(NoiseSchedule::Cosine, cfg.diffusion_steps).unwrap();
+    let simple = |b: &facecast_runtime::train::diffusion_train::Batch| {
+        face_loss(&m, &sched, b, cfg.vel_weight).unwrap().simple
+    };
+    let weighted = simple(&b);
+    let with = |w: Tensor| {
+        let mut b2 = train_batch(&prep, &cfg, Part::Face, 2, None, &dev).unwrap();
+        b2.frame_weight = Some(w);
+        simple(&b2)
+    };
+    let (n, t, _) = b.x0.dims3().unwrap();
+    let unweighted = with(Tensor::ones((n, t, 1), candle_core::DType::F32, &dev).unwrap());
+    let mut b0 = train_batch(&prep, &plain, Part::Face, 2, None, &dev).unwrap();
+    assert!((unweighted - simple(&b0)).abs() <= 1e-6 * unweighted);
+    assert!((weighted - unweighted).abs() > 1e-3 * unweighted);
+    let mut first = vec![0f32; n * t];
+    first[..t].fill(1.0);
+    let only_first = with(Tensor::from_vec(first, (n, t, 1), &dev).unwrap());
+    let one = |x: &Tensor| x.narrow(0, 0, 1).unwrap();
+    (
+        b0.x0,
+        b0.noise,
+        b0.hidden,
+        b0.one_hot,
+        b0.keep_audio,
+        b0.known,
+    ) = (
+        one(&b0.x0),
+        one(&b0.noise),
+        one(&b0.hidden),
+        one(&b0.one_hot),
+        one(&b0.keep_audio),
+        one(&b0.known),
+    );
+    b0.t.truncate(1);
+    let item0 = simple(&b0);
+    assert!(
+        (only_first - item0).abs() <= 1e-4 * item0,
+        "weights on item 0 only: {only_first}, item 0 alone: {item0}"
+    );
+    for bad in [0.5, f64::NAN] {
+        let e = TrainConfig {
+            closure_weight: bad,
+            ..cfg.clone()
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("closure weight"), "{e}");
     }
 }
 

@@ -100,6 +100,10 @@ pub struct TrainArgs {
     /// Share of the face's training samples that --posterior-tempering tempers.
     #[arg(long, value_name = "P", default_value_t = 0.5)]
     pub posterior_tempering_share: f64,
+    /// Weight of the face's x0 loss at frames where the target's lips are closed, against 1
+    /// elsewhere (facecast's extension; 1 = the paper's plain mean).
+    #[arg(long, value_name = "W", default_value_t = 1.0)]
+    pub closure_weight: f64,
     /// Continue from OUT/checkpoint (same options required).
     #[arg(long)]
     pub resume: bool,
@@ -139,6 +143,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         audio_posteriors: a.audio_posteriors,
         posterior_tempering: a.posterior_tempering,
         posterior_tempering_share: a.posterior_tempering_share,
+        closure_weight: a.closure_weight,
         ..TrainConfig::default()
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;

@@ -20,7 +20,7 @@ use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::ParamsAdamW;
-use facecast_protocol::{Group, GroupKind, Layout};
+use facecast_protocol::{Group, GroupKind, Layout, LipChannels, CLOSED_LIP_GAP};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -97,6 +97,15 @@ pub struct TrainConfig {
     pub posterior_tempering: f64,
     #[serde(default = "half")]
     pub posterior_tempering_share: f64,
+    /// Weight of the face's x0 loss at the frames where the target's lips are closed (lip gap
+    /// below [`CLOSED_LIP_GAP`]), against 1 elsewhere, so that the face closes under less
+    /// certain audio too. 1 is the paper's plain mean; validation stays unweighted.
+    #[serde(default = "unweighted")]
+    pub closure_weight: f64,
+}
+
+fn unweighted() -> f64 {
+    1.0
 }
 
 fn no_tempering() -> f64 {
@@ -138,6 +147,7 @@ impl Default for TrainConfig {
             audio_posteriors: false,
             posterior_tempering: no_tempering(),
             posterior_tempering_share: half(),
+            closure_weight: unweighted(),
         }
     }
 }
@@ -175,6 +185,12 @@ impl TrainConfig {
                 "posterior tempering needs the face to read phoneme posteriors (audio_posteriors)"
                     .into(),
             );
+        }
+        if !(self.closure_weight.is_finite() && self.closure_weight >= 1.0) {
+            return bad(format!(
+                "closure weight {} must be at least 1 (1 is unweighted)",
+                self.closure_weight
+            ));
         }
         let f = self.face_multiple();
         if !self.window.is_multiple_of(f) {
@@ -298,6 +314,8 @@ pub struct ClipFeatures {
     pub face: Vec<f32>,
     /// `frames × 3`, standardised neck pose (empty without a neck group).
     pub head: Vec<f32>,
+    /// Per frame: the target's lips are closed (empty when the face has no ARKit lips).
+    pub closed: Vec<bool>,
 }
 
 /// The dataset as the loops see it.
@@ -480,6 +498,12 @@ impl Prepared {
                 head_std[k] = ((nv[k] / n - m * m).max(0.0).sqrt()).max(1e-4) as f32;
             }
         }
+        let lips = LipChannels::of(&face_layout);
+        if cfg.closure_weight > 1.0 && lips.is_none() {
+            return Err(Error::InvalidInput(
+                "a closure weight needs the face's ARKit lip channels (jawOpen, mouthClose, mouthLowerDown, mouthUpperUp), which this dataset's layout has not".into(),
+            ));
+        }
         let finish = |raw: Vec<Raw>| -> Vec<ClipFeatures> {
             raw.into_iter()
                 .map(|r| ClipFeatures {
@@ -487,6 +511,12 @@ impl Prepared {
                     style: r.style,
                     frames: r.frames,
                     hidden: r.hidden,
+                    closed: lips.map_or_else(Vec::new, |l| {
+                        r.face
+                            .chunks(fc)
+                            .map(|row| l.gap(row) < CLOSED_LIP_GAP)
+                            .collect()
+                    }),
                     face: r
                         .face
                         .chunks(fc)
@@ -536,6 +566,9 @@ pub struct Batch {
     /// `(B, 1, 1)`: 1/τ for the face's posterior logits ([`TrainConfig::posterior_tempering`]);
     /// `None` when nothing is tempered.
     pub inv_tau: Option<Tensor>,
+    /// `(B, T, 1)`: the face's x0 loss weight per frame ([`TrainConfig::closure_weight`]);
+    /// `None` is the plain mean.
+    pub frame_weight: Option<Tensor>,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -648,6 +681,7 @@ fn make_batch(
         keep_audio: Tensor::from_vec(keep, (b, 1, 1), dev)?,
         known: Tensor::from_vec(known, (b, window, 1), dev)?,
         inv_tau: None,
+        frame_weight: None,
     })
 }
 
@@ -727,6 +761,20 @@ pub fn train_batch(
     if part == Part::Face {
         if let Some(s) = tempering(cfg, step) {
             b.inv_tau = Some(Tensor::from_vec(s, (cfg.batch, 1, 1), dev)?);
+        }
+        if cfg.closure_weight > 1.0 {
+            let w: Vec<f32> = picks
+                .iter()
+                .flat_map(|&(c, s)| &prep.train[c].closed[s..s + window])
+                .map(|&closed| {
+                    if closed {
+                        cfg.closure_weight as f32
+                    } else {
+                        1.0
+                    }
+                })
+                .collect();
+            b.frame_weight = Some(Tensor::from_vec(w, (cfg.batch, window, 1), dev)?);
         }
     }
     Ok(b)
@@ -824,14 +872,22 @@ impl Loss {
     }
 }
 
-/// Face: `mean((x̂0 − x0)²) + λ_vel·mean((Δx̂0 − Δx0)²)`.
+/// Face: `mean((x̂0 − x0)²) + λ_vel·mean((Δx̂0 − Δx0)²)`; with frame weights w the first term
+/// is `Σ w·(x̂0 − x0)² / (C·Σ w)`.
 pub fn face_loss(model: &FaceUnet, sched: &Schedule, b: &Batch, vel_weight: f64) -> Result<Loss> {
     let x_t = q_sample(sched, b)?;
     let feat = model
         .map_audio_tempered(&b.hidden, b.inv_tau.as_ref())?
         .broadcast_mul(&b.keep_audio)?;
     let pred = model.forward(&x_t, &b.t, &feat, &b.one_hot)?;
-    let simple = mse(&pred, &b.x0)?;
+    let simple = match &b.frame_weight {
+        None => mse(&pred, &b.x0)?,
+        Some(w) => {
+            let c = b.x0.dim(2)? as f64;
+            let se = (&pred - &b.x0)?.sqr()?.broadcast_mul(w)?.sum_all()?;
+            (se / (w.sum_all()?.to_scalar::<f32>()? as f64 * c))?
+        }
+    };
     let vel = mse(&velocity(&pred)?, &velocity(&b.x0)?)?;
     let total = (&simple + (&vel * vel_weight)?)?;
     Ok(Loss {

@@ -23,7 +23,7 @@ use std::process::Command;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use facecast_protocol::{GroupKind, Layout, Recording, ARKIT_NAMES};
+use facecast_protocol::{Layout, LipChannels, Recording, CLOSED_LIP_GAP};
 use serde_json::{json, Value};
 
 mod beats;
@@ -58,7 +58,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub identity: Option<usize>,
     /// Lip-gap threshold for "closed".
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = CLOSED_LIP_GAP)]
     pub closed_below: f32,
     /// Samples per clip for Div^L / Div^H (seeds seed .. seed+K−1).
     #[arg(long, default_value_t = 3)]
@@ -119,36 +119,8 @@ impl EvalArgs {
     }
 }
 
-struct Channels {
-    jaw_open: usize,
-    close: usize,
-    lower: [usize; 2],
-    upper: [usize; 2],
-}
-
-fn arkit_channels(layout: &Layout) -> Result<Channels> {
-    let r = layout
-        .range(GroupKind::Arkit)
-        .context("the layout has no arkit group")?;
-    let idx = |n: &str| -> Result<usize> {
-        let i = ARKIT_NAMES
-            .iter()
-            .position(|x| *x == n)
-            .with_context(|| format!("no ARKit channel {n}"))?;
-        Ok(r.start + i)
-    };
-    Ok(Channels {
-        jaw_open: idx("jawOpen")?,
-        close: idx("mouthClose")?,
-        lower: [idx("mouthLowerDownLeft")?, idx("mouthLowerDownRight")?],
-        upper: [idx("mouthUpperUpLeft")?, idx("mouthUpperUpRight")?],
-    })
-}
-
-fn lip_gap(row: &[f32], c: &Channels) -> f32 {
-    (row[c.jaw_open] - row[c.close]).max(0.0)
-        + 0.25 * (row[c.lower[0]] + row[c.lower[1]])
-        + 0.25 * (row[c.upper[0]] + row[c.upper[1]])
+fn arkit_channels(layout: &Layout) -> Result<LipChannels> {
+    LipChannels::of(layout).context("the layout has no arkit group")
 }
 
 /// Per-frame RMS of the audio over ±1/60 s around each frame time.
@@ -300,7 +272,7 @@ struct Target {
     id: String,
     wav: PathBuf,
     rows: Vec<Vec<f32>>,
-    ch: Channels,
+    ch: LipChannels,
     neck: Vec<[f64; 3]>,
     /// P/B/M intervals in seconds.
     bilabials: Vec<(f64, f64)>,
@@ -422,8 +394,8 @@ impl LipScores {
             }
             let k1 = k1 as usize;
             cl.events += 1;
-            let closed = |rows: &[Vec<f32>], ch: &Channels| {
-                (k0..=k1).any(|k| lip_gap(&rows[k], ch) < closed_below)
+            let closed = |rows: &[Vec<f32>], ch: &LipChannels| {
+                (k0..=k1).any(|k| ch.gap(&rows[k]) < closed_below)
             };
             cl.closed_model += closed(prow, &pc) as usize;
             cl.closed_target += closed(&t.rows, &t.ch) as usize;
@@ -432,12 +404,12 @@ impl LipScores {
             }
         }
         for k in (0..frames).filter(|&k| !bilabial[k]) {
-            let model_closed = lip_gap(&prow[k], &pc) < closed_below;
+            let model_closed = pc.gap(&prow[k]) < closed_below;
             cl.other_frames += 1;
             cl.other_closed_model += model_closed as usize;
             // Pauses and some consonants close the target's lips too; only where the target is
             // open is a closed model a false closure.
-            if lip_gap(&t.rows[k], &t.ch) >= closed_below {
+            if t.ch.gap(&t.rows[k]) >= closed_below {
                 cl.target_open_frames += 1;
                 cl.false_closed_model += model_closed as usize;
             }
