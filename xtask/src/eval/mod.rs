@@ -30,7 +30,7 @@ mod beats;
 mod diversity;
 mod streaming;
 
-#[derive(Args, Debug)]
+#[derive(Args, Debug, Clone)]
 pub struct EvalArgs {
     /// The model's holistic.json.
     #[arg(long)]
@@ -53,6 +53,10 @@ pub struct EvalArgs {
     /// Seed of the evaluated animation (`--seed`; diversity samples use seed, seed+1, ...).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Also measure the offline (and streaming) figures with seeds seed+1 .. seed+N−1 and report
+    /// each seed and the medians: one sample's closures move by a few bilabials from seed to seed.
+    #[arg(long, default_value_t = 1)]
+    pub seeds: u64,
     /// Speaking style (identity class) to render every clip with. Default: each clip's own style
     /// from the dataset manifest (the style its targets were made with), else the bundle's.
     #[arg(long)]
@@ -564,6 +568,163 @@ fn diversity_at(a: &EvalArgs, targets: &[Target], g: f64) -> Result<Value> {
     }))
 }
 
+/// One seed's offline animations (and the streaming engine's, unless `--no-stream`), scored.
+struct SeedScores {
+    off: LipScores,
+    off_beats: BeatScores,
+    pred_necks: Vec<Vec<[f64; 3]>>,
+    offline_s: f64,
+    stream: Option<(LipScores, BeatScores)>,
+}
+
+/// Renders every clip offline with `a.seed` into `dir` (and streams it into
+/// `dir/stream-PRESET`), and scores both.
+fn score_seed(a: &EvalArgs, targets: &[Target], fit: &EnergyFit, dir: &Path) -> Result<SeedScores> {
+    let started = std::time::Instant::now();
+    let mut off = LipScores::default();
+    let mut off_beats = BeatScores::default();
+    let mut pred_necks = Vec::new();
+    for (i, t) in targets.iter().enumerate() {
+        let out = dir.join(format!("{}.json", t.id));
+        render(a, t, &a.steps, &out, 1, a.guidance)?;
+        let (pl, prow) = load(&out)?;
+        let frames = off.add(t, &pl, &prow, fit, a.closed_below)?;
+        let neck = neck_track(&pl, &prow).with_context(|| format!("animation of {}", t.id))?;
+        off_beats.add(targets, i, &neck, a);
+        pred_necks.push(neck);
+        eprintln!("eval: {} seed {} ({frames} frames)", t.id, a.seed);
+    }
+    let offline_s = started.elapsed().as_secs_f64();
+    let stream = if a.no_stream {
+        None
+    } else {
+        let dir = dir.join(format!("stream-{}", a.stream_preset));
+        std::fs::create_dir_all(&dir)?;
+        let mut st = LipScores::default();
+        let mut st_beats = BeatScores::default();
+        for (i, t) in targets.iter().enumerate() {
+            let out = dir.join(format!("{}.json", t.id));
+            streaming::record(a, t, &out)?;
+            let (pl, prow) = load(&out)?;
+            st.add(t, &pl, &prow, fit, a.closed_below)?;
+            let neck = neck_track(&pl, &prow).with_context(|| format!("stream of {}", t.id))?;
+            st_beats.add(targets, i, &neck, a);
+            eprintln!("eval: streamed {} seed {}", t.id, a.seed);
+        }
+        Some((st, st_beats))
+    };
+    Ok(SeedScores {
+        off,
+        off_beats,
+        pred_necks,
+        offline_s,
+        stream,
+    })
+}
+
+impl SeedScores {
+    /// The headline figures of this seed.
+    fn figures(&self, seed: u64) -> SeedFigures {
+        let rel = |s: f64, o: f64| streaming::relative_difference(s, o).unwrap_or(f64::NAN);
+        let stream = self.stream.as_ref().map(|(st, b)| {
+            [
+                rel(st.jaw_pearson(), self.off.jaw_pearson()),
+                rel(st.recall(), self.off.recall()),
+                rel(b.model_ba(), self.off_beats.model_ba()),
+            ]
+        });
+        SeedFigures {
+            seed,
+            offline: [
+                self.off.jaw_pearson(),
+                self.off.recall(),
+                self.off.closure.false_closure_share(),
+                self.off_beats.model_ba(),
+            ],
+            closed: self.off.closure.closed_model,
+            stream,
+        }
+    }
+}
+
+/// jawOpen Pearson, closure recall, false-closure share and head BA offline, and the
+/// streaming-vs-offline relative differences of jawOpen, closure and BA.
+struct SeedFigures {
+    seed: u64,
+    offline: [f64; 4],
+    closed: usize,
+    stream: Option<[f64; 3]>,
+}
+
+const OFFLINE_FIGURES: [&str; 4] = [
+    "jaw_open_pearson",
+    "closure_recall",
+    "false_closure_share",
+    "head_ba",
+];
+const STREAM_FIGURES: [&str; 3] = [
+    "stream_jaw_open_relative_difference",
+    "stream_closure_relative_difference",
+    "stream_head_ba_relative_difference",
+];
+
+/// Median of the finite values (NaN when there are none).
+fn median(v: &[f64]) -> f64 {
+    let mut v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Each seed's headline figures and their medians (`null` with one seed).
+fn by_seed(seeds: &[SeedFigures]) -> Value {
+    if seeds.len() < 2 {
+        return Value::Null;
+    }
+    let row = |f: &SeedFigures| {
+        let mut m = serde_json::Map::new();
+        m.insert("seed".into(), json!(f.seed));
+        for (k, v) in OFFLINE_FIGURES.iter().zip(f.offline) {
+            m.insert((*k).into(), json!(v));
+        }
+        m.insert("bilabials_closed".into(), json!(f.closed));
+        if let Some(st) = f.stream {
+            for (k, v) in STREAM_FIGURES.iter().zip(st) {
+                m.insert((*k).into(), json!(v));
+            }
+        }
+        Value::Object(m)
+    };
+    let mut med = serde_json::Map::new();
+    for (i, k) in OFFLINE_FIGURES.iter().enumerate() {
+        let v: Vec<f64> = seeds.iter().map(|f| f.offline[i]).collect();
+        med.insert((*k).into(), json!(median(&v)));
+    }
+    let closed: Vec<f64> = seeds.iter().map(|f| f.closed as f64).collect();
+    med.insert("bilabials_closed".into(), json!(median(&closed)));
+    if seeds.iter().all(|f| f.stream.is_some()) {
+        for (i, k) in STREAM_FIGURES.iter().enumerate() {
+            let v: Vec<f64> = seeds
+                .iter()
+                .filter_map(|f| f.stream.map(|s| s[i]))
+                .collect();
+            med.insert((*k).into(), json!(median(&v)));
+        }
+    }
+    json!({
+        "definition": "the offline (and streaming) figures with seeds seed .. seed+N−1 (--seeds N), each clip in the same style; the sections above are the first seed's",
+        "seeds": seeds.iter().map(row).collect::<Vec<_>>(),
+        "median": Value::Object(med),
+    })
+}
+
 pub fn run(a: &EvalArgs) -> Result<()> {
     if a.diversity_samples < 2 {
         bail!(
@@ -573,6 +734,9 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     }
     if a.diversity_guidance.is_empty() || a.diversity_guidance.iter().any(|g| !g.is_finite()) {
         bail!("--diversity-guidance needs finite guidance scales");
+    }
+    if a.seeds == 0 {
+        bail!("--seeds must be at least 1");
     }
     if !(a.beat_smooth >= 0.0 && a.beat_sigma > 0.0) {
         bail!("--beat-smooth must be ≥ 0 and --beat-sigma > 0");
@@ -593,87 +757,73 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         .map(|c| load_target(c, a.identity))
         .collect::<Result<Vec<_>>>()?;
 
-    // Offline render: the reference figures.
-    let mut off = LipScores::default();
-    let mut off_beats = BeatScores::default();
-    let (mut pred_necks, mut target_necks) = (Vec::new(), Vec::new());
-    for (i, t) in targets.iter().enumerate() {
-        let out = a.out.join(format!("{}.json", t.id));
-        render(a, t, &a.steps, &out, 1, a.guidance)?;
-        let (pl, prow) = load(&out)?;
-        let frames = off.add(t, &pl, &prow, &fit, a.closed_below)?;
-        let neck = neck_track(&pl, &prow).with_context(|| format!("animation of {}", t.id))?;
-        off_beats.add(&targets, i, &neck, a);
-        pred_necks.push(neck);
-        target_necks.push(t.neck.clone());
-        eprintln!("eval: {} ({frames} frames)", t.id);
+    let first = score_seed(a, &targets, &fit, &a.out)?;
+    let offline_s = first.offline_s;
+    let (off, off_beats, pred_necks) = (&first.off, &first.off_beats, &first.pred_necks);
+    let target_necks: Vec<Vec<[f64; 3]>> = targets.iter().map(|t| t.neck.clone()).collect();
+    let mut seeds = vec![first.figures(a.seed)];
+    for k in 1..a.seeds {
+        let b = EvalArgs {
+            seed: a.seed + k,
+            ..a.clone()
+        };
+        let dir = a.out.join(format!("seed-{}", b.seed));
+        std::fs::create_dir_all(&dir)?;
+        seeds.push(score_seed(&b, &targets, &fit, &dir)?.figures(b.seed));
     }
-    let offline_s = started.elapsed().as_secs_f64();
 
     // Streaming engine on the same clips.
-    let streaming = if a.no_stream {
-        Value::Null
-    } else {
-        let dir = a.out.join(format!("stream-{}", a.stream_preset));
-        std::fs::create_dir_all(&dir)?;
-        let mut st = LipScores::default();
-        let mut st_beats = BeatScores::default();
-        for (i, t) in targets.iter().enumerate() {
-            let out = dir.join(format!("{}.json", t.id));
-            streaming::record(a, t, &out)?;
-            let (pl, prow) = load(&out)?;
-            st.add(t, &pl, &prow, &fit, a.closed_below)?;
-            let neck = neck_track(&pl, &prow).with_context(|| format!("stream of {}", t.id))?;
-            st_beats.add(&targets, i, &neck, a);
-            eprintln!("eval: streamed {}", t.id);
-        }
-        let rel = |s: f64, o: f64| streaming::relative_difference(s, o);
-        let within = |r: Option<f64>| r.map(|r| r.abs() <= 0.10);
-        let jaw = rel(st.jaw_pearson(), off.jaw_pearson());
-        let rec = rel(st.recall(), off.recall());
-        let ba = rel(st_beats.model_ba(), off_beats.model_ba());
-        // Offline at the stream's step count: what is left is the windowing's own cost.
-        let reference = match &a.stream_reference_steps {
-            None => Value::Null,
-            Some(steps) => {
-                let dir = a.out.join(format!("offline-steps{steps}"));
-                std::fs::create_dir_all(&dir)?;
-                let mut r = LipScores::default();
-                let mut r_beats = BeatScores::default();
-                for (i, t) in targets.iter().enumerate() {
-                    let out = dir.join(format!("{}.json", t.id));
-                    render(a, t, steps, &out, 1, a.guidance)?;
-                    let (pl, prow) = load(&out)?;
-                    r.add(t, &pl, &prow, &fit, a.closed_below)?;
-                    let neck =
-                        neck_track(&pl, &prow).with_context(|| format!("animation of {}", t.id))?;
-                    r_beats.add(&targets, i, &neck, a);
+    let streaming = match &first.stream {
+        None => Value::Null,
+        Some((st, st_beats)) => {
+            let rel = |s: f64, o: f64| streaming::relative_difference(s, o);
+            let within = |r: Option<f64>| r.map(|r| r.abs() <= 0.10);
+            let jaw = rel(st.jaw_pearson(), off.jaw_pearson());
+            let rec = rel(st.recall(), off.recall());
+            let ba = rel(st_beats.model_ba(), off_beats.model_ba());
+            // Offline at the stream's step count: what is left is the windowing's own cost.
+            let reference = match &a.stream_reference_steps {
+                None => Value::Null,
+                Some(steps) => {
+                    let dir = a.out.join(format!("offline-steps{steps}"));
+                    std::fs::create_dir_all(&dir)?;
+                    let mut r = LipScores::default();
+                    let mut r_beats = BeatScores::default();
+                    for (i, t) in targets.iter().enumerate() {
+                        let out = dir.join(format!("{}.json", t.id));
+                        render(a, t, steps, &out, 1, a.guidance)?;
+                        let (pl, prow) = load(&out)?;
+                        r.add(t, &pl, &prow, &fit, a.closed_below)?;
+                        let neck = neck_track(&pl, &prow)
+                            .with_context(|| format!("animation of {}", t.id))?;
+                        r_beats.add(&targets, i, &neck, a);
+                    }
+                    let jaw = rel(st.jaw_pearson(), r.jaw_pearson());
+                    let rec = rel(st.recall(), r.recall());
+                    let ba = rel(st_beats.model_ba(), r_beats.model_ba());
+                    json!({
+                        "steps": steps,
+                        "jaw_open_pearson": {"offline": r.jaw_pearson(), "streaming_relative_difference": jaw, "within_10_percent": within(jaw)},
+                        "closure_recall": {"offline": r.recall(), "streaming_relative_difference": rec, "within_10_percent": within(rec)},
+                        "head_ba": {"offline": r_beats.model_ba(), "streaming_relative_difference": ba},
+                    })
                 }
-                let jaw = rel(st.jaw_pearson(), r.jaw_pearson());
-                let rec = rel(st.recall(), r.recall());
-                let ba = rel(st_beats.model_ba(), r_beats.model_ba());
-                json!({
-                    "steps": steps,
-                    "jaw_open_pearson": {"offline": r.jaw_pearson(), "streaming_relative_difference": jaw, "within_10_percent": within(jaw)},
-                    "closure_recall": {"offline": r.recall(), "streaming_relative_difference": rec, "within_10_percent": within(rec)},
-                    "head_ba": {"offline": r_beats.model_ba(), "streaming_relative_difference": ba},
-                })
-            }
-        };
-        json!({
-            "preset": a.stream_preset,
-            "steps": a.stream_steps.clone().unwrap_or_else(|| "the preset's".into()),
-            "crossfade_frames": a.stream_crossfade().map_or_else(|| json!("facecast's"), |n| json!(n)),
-            "lookahead": a.stream_lookahead.map_or_else(|| json!("the preset's"), |l| json!(l)),
-            "encoder_context": a.stream_encoder_context.map_or_else(|| json!("facecast's"), |c| json!(c)),
-            "frames": st.pred.len(),
-            "jaw_open_pearson": {"streaming": st.jaw_pearson(), "offline": off.jaw_pearson(), "relative_difference": jaw, "within_10_percent": within(jaw)},
-            "closure_recall": {"streaming": st.recall(), "offline": off.recall(), "relative_difference": rec, "within_10_percent": within(rec)},
-            "closed_share_elsewhere": {"streaming": st.closure.closed_share_elsewhere(), "offline": off.closure.closed_share_elsewhere()},
-            "false_closure_share": {"streaming": st.closure.false_closure_share(), "offline": off.closure.false_closure_share()},
-            "head_ba": {"streaming": st_beats.model_ba(), "offline": off_beats.model_ba(), "relative_difference": ba, "within_10_percent": within(ba)},
-            "offline_at_stream_steps": reference,
-        })
+            };
+            json!({
+                "preset": a.stream_preset,
+                "steps": a.stream_steps.clone().unwrap_or_else(|| "the preset's".into()),
+                "crossfade_frames": a.stream_crossfade().map_or_else(|| json!("facecast's"), |n| json!(n)),
+                "lookahead": a.stream_lookahead.map_or_else(|| json!("the preset's"), |l| json!(l)),
+                "encoder_context": a.stream_encoder_context.map_or_else(|| json!("facecast's"), |c| json!(c)),
+                "frames": st.pred.len(),
+                "jaw_open_pearson": {"streaming": st.jaw_pearson(), "offline": off.jaw_pearson(), "relative_difference": jaw, "within_10_percent": within(jaw)},
+                "closure_recall": {"streaming": st.recall(), "offline": off.recall(), "relative_difference": rec, "within_10_percent": within(rec)},
+                "closed_share_elsewhere": {"streaming": st.closure.closed_share_elsewhere(), "offline": off.closure.closed_share_elsewhere()},
+                "false_closure_share": {"streaming": st.closure.false_closure_share(), "offline": off.closure.false_closure_share()},
+                "head_ba": {"streaming": st_beats.model_ba(), "offline": off_beats.model_ba(), "relative_difference": ba, "within_10_percent": within(ba)},
+                "offline_at_stream_steps": reference,
+            })
+        }
     };
 
     let mut div = Vec::new();
@@ -728,6 +878,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             "lower_guidance_more_diverse_head": decreasing(|x| x.2),
         },
         "streaming_vs_offline": streaming,
+        "by_seed": by_seed(&seeds),
         "seconds": {"offline": offline_s, "total": started.elapsed().as_secs_f64()},
     });
     let text = serde_json::to_string_pretty(&report)?;
@@ -746,6 +897,48 @@ mod tests {
         let out = Path::new("d/x.json");
         assert_eq!(sample_path(out, 0), PathBuf::from("d/x.json"));
         assert_eq!(sample_path(out, 2), PathBuf::from("d/x-2.json"));
+    }
+
+    #[test]
+    fn seeds_report_each_seed_and_the_medians() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, f64::NAN, 2.0, 3.0]), 2.5);
+        assert!(median(&[f64::NAN]).is_nan());
+        let f = |seed: u64, recall: f64, closed: usize, ba: f64| SeedFigures {
+            seed,
+            offline: [0.9, recall, 0.01, 0.3],
+            closed,
+            stream: Some([0.0, 0.0, ba]),
+        };
+        assert_eq!(by_seed(&[f(1, 0.8, 8, 0.1)]), Value::Null);
+        let r = by_seed(&[
+            f(1, 0.8, 8, 0.1),
+            f(2, 0.9, 9, -0.2),
+            f(3, 0.7, 7, f64::NAN),
+        ]);
+        assert_eq!(r["seeds"].as_array().unwrap().len(), 3);
+        assert_eq!(r["seeds"][1]["seed"], 2);
+        assert_eq!(r["seeds"][1]["closure_recall"], 0.9);
+        assert_eq!(r["median"]["closure_recall"], 0.8);
+        assert_eq!(r["median"]["bilabials_closed"], 8.0);
+        // A seed whose BA is undefined is left out of that median.
+        assert!(
+            (r["median"]["stream_head_ba_relative_difference"]
+                .as_f64()
+                .unwrap()
+                + 0.05)
+                .abs()
+                < 1e-12
+        );
+        // Without streaming figures the medians have none.
+        let no_stream = |seed| SeedFigures {
+            stream: None,
+            ..f(seed, 0.8, 8, 0.0)
+        };
+        let r = by_seed(&[no_stream(1), no_stream(2)]);
+        assert!(r["median"]
+            .get("stream_closure_relative_difference")
+            .is_none());
     }
 
     #[test]
