@@ -281,6 +281,95 @@ fn saved_weights_load_into_inference_model_with_identical_outputs() {
 }
 
 #[test]
+fn training_continues_from_a_saved_encoder_and_weighs_bilabials() {
+    let cfg = tiny_cfg();
+    let (a, l) = fixed_batch(&cfg);
+    let (dir, tr) = saved_encoder("continue", 3);
+    let v = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    // --init: the saved weights and phoneme head, so the same loss as the trainer that saved them.
+    let mut back = EncoderTrainer::from_dir(&dir, opts(), 9).unwrap();
+    let (l0, l1) = (
+        tr.loss(&a, &l, None).unwrap().to_scalar::<f32>().unwrap(),
+        back.loss(&a, &l, None).unwrap().to_scalar::<f32>().unwrap(),
+    );
+    assert!((l0 - l1).abs() < 1e-5, "{l0} vs {l1}");
+    assert_eq!(
+        v(&back.head_tensors()["lm_head.weight"]),
+        v(&tr.head_tensors()["lm_head.weight"])
+    );
+    // Half the frames labelled B: the weighted loss is Σ w·nll / Σ w over the frames.
+    let b = PHONEMES.iter().position(|p| *p == "B").unwrap() as u32;
+    let (bt, t) = l.dims2().unwrap();
+    let mixed: Vec<u32> = (0..bt * t)
+        .map(|i| if i % 2 == 0 { b } else { 0 })
+        .collect();
+    let mixed = Tensor::from_vec(mixed, (bt, t), &Device::Cpu).unwrap();
+    let (m, w, bias) = back.inference_model().unwrap();
+    let h = m.forward(&a).unwrap().last_hidden_state;
+    let logits = h
+        .broadcast_matmul(&w.t().unwrap())
+        .unwrap()
+        .broadcast_add(&bias)
+        .unwrap();
+    let logp = v(&candle_nn::ops::log_softmax(&logits, candle_core::D::Minus1).unwrap());
+    let n = PHONEMES.len();
+    let nll: Vec<f64> = (0..bt * t)
+        .map(|i| -(logp[i * n + if i % 2 == 0 { b as usize } else { 0 }] as f64))
+        .collect();
+    let want = |wb: f64| {
+        let ws: Vec<f64> = (0..bt * t)
+            .map(|i| if i % 2 == 0 { wb } else { 1.0 })
+            .collect();
+        nll.iter().zip(&ws).map(|(x, w)| x * w).sum::<f64>() / ws.iter().sum::<f64>()
+    };
+    for wb in [1.0, 4.0] {
+        back.set_bilabial_weight(wb).unwrap();
+        let got = back
+            .loss(&a, &mixed, None)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap() as f64;
+        assert!(
+            (got - want(wb)).abs() < 1e-4 * want(wb),
+            "weight {wb}: {got} vs {}",
+            want(wb)
+        );
+    }
+    assert!(
+        (want(4.0) - want(1.0)).abs() > 1e-3 * want(1.0),
+        "the weight changed nothing"
+    );
+    // It trains, and a bad weight or a folder without the head is refused by name.
+    let before = back
+        .loss(&a, &mixed, None)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    for _ in 0..5 {
+        back.step(&a, &mixed, None).unwrap();
+    }
+    let after = back
+        .loss(&a, &mixed, None)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(after < before, "{before} -> {after}");
+    for bad in [0.5, f64::NAN] {
+        let e = back.set_bilabial_weight(bad).unwrap_err().to_string();
+        assert!(e.contains("bilabial weight"), "{e}");
+    }
+    tr.model
+        .save(&dir.join("model.safetensors"), &HashMap::new())
+        .unwrap();
+    let e = EncoderTrainer::from_dir(&dir, opts(), 9)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("lm_head.weight"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn training_is_deterministic_for_a_seed() {
     let cfg = tiny_cfg();
     let (a, l) = fixed_batch(&cfg);

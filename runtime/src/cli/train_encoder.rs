@@ -22,8 +22,13 @@ pub struct TrainEncoderArgs {
     #[arg(long, conflicts_with = "out")]
     pub evaluate: Option<PathBuf>,
     /// Hugging Face config.json of the encoder to train (default: the small built-in one).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "init")]
     pub config: Option<PathBuf>,
+    /// Continue training the encoder in this folder (as train-encoder writes it: config.json,
+    /// model.safetensors with its lm_head) instead of starting from random weights; the
+    /// optimiser and its schedule start afresh.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
     /// Optimiser steps (also the length of the cosine schedule).
     #[arg(long, default_value_t = 4000)]
     pub steps: usize,
@@ -66,10 +71,14 @@ pub struct TrainEncoderArgs {
     /// Frames per masked span (`mask_time_length`).
     #[arg(long, default_value_t = 10)]
     pub time_mask_len: usize,
+    /// Cross-entropy weight of the frames labelled P, B or M against 1 for the others: the
+    /// face needs those phonemes to close the lips.
+    #[arg(long, default_value_t = 1.0)]
+    pub bilabial_weight: f64,
 }
 
 pub fn run(a: TrainEncoderArgs) -> Result<()> {
-    let cfg = match (&a.config, &a.evaluate) {
+    let cfg = match (&a.config, a.evaluate.as_ref().or(a.init.as_ref())) {
         (Some(p), _) => Wav2Vec2Config::from_hf_json(p)?,
         (None, Some(dir)) => Wav2Vec2Config::from_hf_json(dir.join("config.json"))?,
         (None, None) => encoder::small_config(),
@@ -97,6 +106,8 @@ pub fn run(a: TrainEncoderArgs) -> Result<()> {
             time_mask_prob: a.time_mask_prob,
             time_mask_len: a.time_mask_len,
         },
+        init: a.init.clone(),
+        bilabial_weight: a.bilabial_weight,
     };
     if let Some(dir) = &a.evaluate {
         let f = encoder::measure(dir, &corpus, fps)

@@ -347,6 +347,8 @@ pub struct EncoderTrainer {
     augment: EncoderAugment,
     /// Draws the time masks (its own stream, so batches are the same with and without).
     mask_rng: ChaCha8Rng,
+    /// Cross-entropy weight per class (`None`: every frame counts the same).
+    class_weight: Option<Tensor>,
 }
 
 impl EncoderTrainer {
@@ -387,7 +389,53 @@ impl EncoderTrainer {
             step: 0,
             augment: EncoderAugment::default(),
             mask_rng: ChaCha8Rng::seed_from_u64(seed ^ 0x6d61_736b),
+            class_weight: None,
         })
+    }
+
+    /// Continues from a trained encoder folder (`config.json`, `model.safetensors` with its
+    /// `lm_head`, as [`run`] writes them): its weights and phoneme head, a fresh optimiser.
+    pub fn from_dir(dir: &Path, opts: OptimOptions, seed: u64) -> Result<Self> {
+        let cfg = Wav2Vec2Config::from_hf_json(dir.join("config.json"))?;
+        let tensors = crate::train::checkpoint::load_tensors(&dir.join("model.safetensors"))?;
+        let model = Wav2Vec2Grad::from_tensors(&tensors, "", &cfg)?;
+        let t = Self::with_model(model, opts, seed)?;
+        for (name, var) in [("lm_head.weight", &t.head_w), ("lm_head.bias", &t.head_b)] {
+            let w = tensors.get(name).ok_or_else(|| {
+                Error::InvalidInput(format!(
+                    "{} has no phoneme head `{name}` to continue from (train-encoder writes one)",
+                    dir.display()
+                ))
+            })?;
+            if w.dims() != var.dims() {
+                return Err(Error::TensorShape {
+                    name: name.into(),
+                    expected: var.dims().to_vec(),
+                    found: w.dims().to_vec(),
+                });
+            }
+            var.set(&w.to_dtype(DType::F32)?)?;
+        }
+        Ok(t)
+    }
+
+    /// Weighs the cross-entropy of frames labelled P, B or M by `w` against 1 for the others
+    /// (normalised by the batch's total weight), as the face needs those to close the lips.
+    pub fn set_bilabial_weight(&mut self, w: f64) -> Result<()> {
+        if !(w.is_finite() && w >= 1.0) {
+            return Err(Error::InvalidInput(format!(
+                "bilabial weight {w} must be at least 1 (1 is unweighted)"
+            )));
+        }
+        self.class_weight = (w > 1.0)
+            .then(|| {
+                let v: Vec<f32> = (0..PHONEMES.len() as u32)
+                    .map(|c| if is_bilabial(c) { w as f32 } else { 1.0 })
+                    .collect();
+                Tensor::from_vec(v, PHONEMES.len(), &Device::Cpu)
+            })
+            .transpose()?;
+        Ok(())
     }
 
     /// Time masks for the steps from now on (the equaliser acts on the batches, in
@@ -442,10 +490,17 @@ impl EncoderTrainer {
             .broadcast_matmul(&self.head_w.as_tensor().t()?)?
             .broadcast_add(self.head_b.as_tensor())?;
         let logits = logits.reshape((b * t, PHONEMES.len()))?;
-        Ok(candle_nn::loss::cross_entropy(
-            &logits,
-            &labels.flatten_all()?,
-        )?)
+        let labels = labels.flatten_all()?;
+        match &self.class_weight {
+            None => Ok(candle_nn::loss::cross_entropy(&logits, &labels)?),
+            Some(cw) => {
+                let logp = candle_nn::ops::log_softmax(&logits, candle_core::D::Minus1)?;
+                let nll = logp.gather(&labels.unsqueeze(1)?, 1)?.squeeze(1)?.neg()?;
+                let w = cw.index_select(&labels, 0)?;
+                let total = w.sum_all()?.to_scalar::<f32>()? as f64;
+                Ok(((nll * &w)?.sum_all()? / total)?)
+            }
+        }
     }
 
     /// One AdamW step on a batch (time-masked when set, [`Self::set_augment`]); returns the
@@ -735,6 +790,11 @@ pub struct RunOptions {
     /// Stop early after this much wall time (the schedule is still `optim.total_steps`).
     pub max_seconds: Option<f64>,
     pub augment: EncoderAugment,
+    /// Continue from this trained encoder folder instead of random weights (its config is
+    /// the one trained).
+    pub init: Option<PathBuf>,
+    /// [`EncoderTrainer::set_bilabial_weight`] (1: unweighted).
+    pub bilabial_weight: f64,
 }
 
 /// Accuracies of an encoder folder's weights on every split.
@@ -810,6 +870,19 @@ pub fn run(
         source,
     })?;
     retain_freed_memory();
+    let pool: Vec<&Utterance> = corpus
+        .train
+        .iter()
+        .filter(|u| u.labels.len() >= opts.crop_frames)
+        .collect();
+    let mut trainer = match &opts.init {
+        None => EncoderTrainer::new(cfg, opts.optim.clone(), opts.seed)?,
+        Some(dir) => EncoderTrainer::from_dir(dir, opts.optim.clone(), opts.seed)?,
+    };
+    // With `init`, its configuration is the one trained and written.
+    let cfg = &trainer.model.config().clone();
+    trainer.set_augment(opts.augment.clone())?;
+    trainer.set_bilabial_weight(opts.bilabial_weight)?;
     let cfg_path = out.join("config.json");
     let cfg_text = serde_json::to_string_pretty(&hf_config_json(cfg))
         .map_err(|e| Error::Config(e.to_string()))?;
@@ -817,13 +890,6 @@ pub fn run(
         path: cfg_path.clone(),
         source,
     })?;
-    let pool: Vec<&Utterance> = corpus
-        .train
-        .iter()
-        .filter(|u| u.labels.len() >= opts.crop_frames)
-        .collect();
-    let mut trainer = EncoderTrainer::new(cfg, opts.optim.clone(), opts.seed)?;
-    trainer.set_augment(opts.augment.clone())?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed.wrapping_add(1));
     let mut eq_rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x0065_715f_7267);
     let weights: PathBuf = out.join("model.safetensors");
