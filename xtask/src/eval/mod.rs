@@ -867,7 +867,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             "model_false_closure_share": cl.false_closure_share(),
         },
         "head": {
-            "model_neck_std_rad": neck_std(&pred_necks),
+            "model_neck_std_rad": neck_std(pred_necks),
             "target_neck_std_rad": neck_std(&target_necks),
             "beat_alignment": off_beats.report(a),
         },
