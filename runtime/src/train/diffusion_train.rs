@@ -95,6 +95,7 @@ pub struct TrainConfig {
     /// 1 is off; validation never tempers.
     #[serde(default = "no_tempering")]
     pub posterior_tempering: f64,
+    /// Probability that a face training sample is tempered.
     #[serde(default = "half")]
     pub posterior_tempering_share: f64,
     /// Weight of the face's x0 loss at the frames where the target's lips are closed (lip gap
