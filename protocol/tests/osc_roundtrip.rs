@@ -153,6 +153,23 @@ fn check_datagrams(config: &OscConfig, datagrams: &[Vec<u8>], tag: NtpTime) -> R
     Ok(())
 }
 
+/// `(needed, limit)` from the encoder's "needs a N-byte datagram, over the M-byte limit".
+fn datagram_sizes(text: &str) -> Option<(usize, usize)> {
+    let num_before = |marker: &str| -> Option<usize> {
+        let head = &text[..text.find(marker)?];
+        let digits: String = head
+            .chars()
+            .rev()
+            .take_while(|c| c.is_ascii_digit())
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect();
+        digits.parse().ok()
+    };
+    Some((num_before("-byte datagram")?, num_before("-byte limit")?))
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 300, ..ProptestConfig::default() })]
 
@@ -184,7 +201,21 @@ proptest! {
         let packing = if bundled { Packing::Bundled } else { Packing::Unbundled };
         let config = config_for(profile, packing, max, &character, per_shape, pascal);
         let tag = NtpTime { seconds: tag_secs, fraction: tag_frac };
-        let datagrams = Encoder::new(config.clone()).unwrap().encode(&frame, tag).unwrap();
+        let datagrams = match Encoder::new(config.clone()).unwrap().encode(&frame, tag) {
+            Ok(d) => d,
+            Err(e) => {
+                // A group's message is never split: a 100-coefficient expression message with
+                // a long character name (and, bundled, the header) does not fit the smallest
+                // limits, and the encoder must refuse it naming both sizes. Nothing else may fail.
+                let text = e.to_string();
+                let (need, limit) = datagram_sizes(&text)
+                    .ok_or_else(|| TestCaseError::fail(format!("unexpected error: {text}")))?;
+                prop_assert_eq!(limit, max, "{}", text);
+                prop_assert!(need > limit && need <= 640, "{}", text);
+                prop_assert!(text.contains("/expression"), "{}", text);
+                return Err(TestCaseError::reject("one message is above the limit"));
+            }
+        };
         check_datagrams(&config, &datagrams, tag).map_err(TestCaseError::fail)?;
 
         let mut decoder = Decoder::new(config.decoder()).unwrap();
