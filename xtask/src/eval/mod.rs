@@ -787,17 +787,16 @@ pub fn run(a: &EvalArgs) -> Result<()> {
                 Some(steps) => {
                     let dir = a.out.join(format!("offline-steps{steps}"));
                     std::fs::create_dir_all(&dir)?;
-                    let mut r = LipScores::default();
-                    let mut r_beats = BeatScores::default();
-                    for (i, t) in targets.iter().enumerate() {
-                        let out = dir.join(format!("{}.json", t.id));
-                        render(a, t, steps, &out, 1, a.guidance)?;
-                        let (pl, prow) = load(&out)?;
-                        r.add(t, &pl, &prow, &fit, a.closed_below)?;
-                        let neck = neck_track(&pl, &prow)
-                            .with_context(|| format!("animation of {}", t.id))?;
-                        r_beats.add(&targets, i, &neck, a);
-                    }
+                    let b = EvalArgs {
+                        steps: steps.clone(),
+                        no_stream: true,
+                        ..a.clone()
+                    };
+                    let SeedScores {
+                        off: r,
+                        off_beats: r_beats,
+                        ..
+                    } = score_seed(&b, &targets, &fit, &dir)?;
                     let jaw = rel(st.jaw_pearson(), r.jaw_pearson());
                     let rec = rel(st.recall(), r.recall());
                     let ba = rel(st_beats.model_ba(), r_beats.model_ba());
