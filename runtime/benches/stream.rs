@@ -86,6 +86,7 @@ fn official_bundle(dir: &Path) -> PathBuf {
         description: "random weights at the official size (stream benchmark)".into(),
         // The presets' own windows, as a bundle made by `facecast bundle` without the option.
         stream_window: None,
+        offline_steps: None,
     };
     let path = dir.join("holistic.json");
     bundle.write(&path).unwrap();

@@ -97,6 +97,7 @@ fn bundle(dir: &Path, with_head: bool) -> PathBuf {
         guidance: 0.5,
         description: "fixture models with random weights".into(),
         stream_window: None,
+        offline_steps: None,
     };
     let p = dir.join("holistic.json");
     b.write(&p).unwrap();
@@ -269,6 +270,49 @@ fn a_bundle_stream_window_lengthens_the_context_not_the_latency() {
         b.write(&path).unwrap();
         let e = Holistic::load(&path, opts(1)).err().unwrap().to_string();
         assert!(e.contains("stream_window"), "{e}");
+    }
+}
+
+/// A bundle's `offline_steps` is the sampling of an offline render without `--steps`; a value
+/// that is not a step setting is refused on reading, with the field named.
+#[test]
+fn a_bundle_offline_steps_sets_the_render_steps() {
+    let dir = tmp("offline-steps");
+    let path = bundle(&dir, true);
+    let b0 = Bundle::read(&path).unwrap();
+    assert_eq!(b0.offline_sampling(0.0).unwrap(), Sampling::Full);
+    let mut b = b0.clone();
+    b.offline_steps = Some("4".into());
+    b.write(&path).unwrap();
+    let b4 = Bundle::read(&path).unwrap();
+    let sampling = b4.offline_sampling(0.0).unwrap();
+    assert_eq!(sampling, Sampling::parse("4", 0.0).unwrap());
+    // The same seed at 4 of the 10 steps renders another animation than all 10.
+    let audio = wav_raw();
+    let full = Holistic::load(&path, opts(3)).unwrap();
+    let four = Holistic::load(
+        &path,
+        SynthOptions {
+            sampling,
+            ..opts(3)
+        },
+    )
+    .unwrap();
+    let a = render(&full, &audio, None, RenderOptions::default(), None).unwrap();
+    let c = render(&four, &audio, None, RenderOptions::default(), None).unwrap();
+    assert_eq!(a.len(), c.len());
+    let diff = a
+        .iter()
+        .zip(&c)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max);
+    assert!(diff > 1e-3, "4 steps rendered what 10 steps did");
+    for bad in ["fast", "ddim0", "0"] {
+        b.offline_steps = Some(bad.into());
+        b.write(&path).unwrap();
+        let e = Bundle::read(&path).unwrap_err().to_string();
+        assert!(e.contains("offline_steps") && e.contains(bad), "{e}");
+        assert!(e.contains("holistic.json"), "the file is named: {e}");
     }
 }
 

@@ -42,6 +42,10 @@ pub struct BundleArgs {
     /// depends on the window length). It costs compute per window, not start-up latency.
     #[arg(long)]
     pub stream_window: Option<usize>,
+    /// Diffusion steps of offline `render`/`edit` without `--steps` (`full`, `N`, `ddimN`).
+    /// Default: `full`, as the authors sample.
+    #[arg(long)]
+    pub offline_steps: Option<String>,
     /// Output file.
     #[arg(long, short)]
     pub out: PathBuf,
@@ -137,18 +141,21 @@ pub fn run(a: BundleArgs) -> Result<()> {
         guidance: a.guidance,
         description: String::new(),
         stream_window: a.stream_window,
+        offline_steps: a.offline_steps.clone(),
     };
     b.write(out)?;
-    let check = Holistic::load(
-        out,
-        SynthOptions {
-            sampling: facecast_runtime::diffusion::Sampling::Full,
-            guidance: a.guidance,
-            seed: 0,
-            identity: a.identity,
-            head: true,
-        },
-    );
+    let check = b.offline_sampling(0.0).and_then(|sampling| {
+        Holistic::load(
+            out,
+            SynthOptions {
+                sampling,
+                guidance: a.guidance,
+                seed: 0,
+                identity: a.identity,
+                head: true,
+            },
+        )
+    });
     if let Err(e) = check {
         let _ = std::fs::remove_file(out);
         return Err(anyhow::Error::new(e).context("the bundle does not load"));

@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use facecast_runtime::diffusion::{Sampling, StepSubset};
-use facecast_runtime::synth::{Holistic, SynthOptions};
+use facecast_runtime::diffusion::Sampling;
+use facecast_runtime::synth::{Bundle, Holistic, SynthOptions};
 
 #[derive(Args, Debug, Clone)]
 pub struct ModelArgs {
@@ -20,7 +20,8 @@ pub struct ModelArgs {
     #[arg(long)]
     pub guidance: Option<f64>,
     /// Diffusion steps: `full` (all T, as the authors), `N` (respaced to N steps), `ddimN`.
-    /// Default: `full` offline; the preset's count when streaming.
+    /// Default offline: the bundle's `offline_steps` (50 for the default model), else `full`;
+    /// when streaming: the preset's count.
     #[arg(long)]
     pub steps: Option<String>,
     /// DDIM eta (with `--steps ddimN`): 0 = deterministic, 1 = as noisy as DDPM.
@@ -54,31 +55,6 @@ pub fn default_model() -> PathBuf {
     ))
 }
 
-/// `full`, `50`, `ddim25`, `10,20,30`.
-pub fn parse_steps(spec: &str, eta: f64) -> Result<Sampling> {
-    let s = spec.trim();
-    if s.eq_ignore_ascii_case("full") {
-        return Ok(Sampling::Full);
-    }
-    if let Some(n) = s.strip_prefix("ddim") {
-        if n.parse::<usize>().map_or(true, |n| n == 0) {
-            bail!("--steps {spec}: expected ddimN with N ≥ 1");
-        }
-        return Ok(Sampling::Ddim {
-            steps: StepSubset::Spec(s.to_string()),
-            eta,
-        });
-    }
-    if s.split(',')
-        .all(|p| p.trim().parse::<usize>().is_ok_and(|n| n > 0))
-    {
-        return Ok(Sampling::Respaced {
-            steps: StepSubset::Spec(s.to_string()),
-        });
-    }
-    bail!("--steps {spec}: expected `full`, a step count such as `50`, or `ddim25`")
-}
-
 impl ModelArgs {
     /// `--model`, else the default model of this source tree (`models/default/holistic.json`).
     pub fn bundle_path(&self) -> Result<PathBuf> {
@@ -105,13 +81,22 @@ impl ModelArgs {
         )
     }
 
-    /// Loads the model; `default_steps` applies when `--steps` was not given.
-    pub fn load(&self, default_steps: &str) -> Result<Holistic> {
+    /// The diffusion steps: `--steps`, else `preset_steps` (streaming), else the bundle's
+    /// `offline_steps`, else `full`.
+    fn sampling(&self, bundle: &Bundle, preset_steps: Option<&str>) -> Result<Sampling> {
+        Ok(match (&self.steps, preset_steps) {
+            (Some(s), _) => Sampling::parse(s, self.eta).context("--steps")?,
+            (None, Some(s)) => Sampling::parse(s, self.eta)?,
+            (None, None) => bundle.offline_sampling(self.eta)?,
+        })
+    }
+
+    /// Loads the model, with the steps of [`Self::sampling`].
+    pub fn load(&self, preset_steps: Option<&str>) -> Result<Holistic> {
         let path = self.bundle_path()?;
-        let bundle = facecast_runtime::synth::Bundle::read(&path)?;
-        let steps = self.steps.as_deref().unwrap_or(default_steps);
+        let bundle = Bundle::read(&path)?;
         let opts = SynthOptions {
-            sampling: parse_steps(steps, self.eta)?,
+            sampling: self.sampling(&bundle, preset_steps)?,
             guidance: self.guidance.unwrap_or(bundle.guidance),
             seed: self.seed,
             identity: self.identity.unwrap_or(bundle.identity),
@@ -132,31 +117,41 @@ impl ModelArgs {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clap::Parser;
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        m: ModelArgs,
+    }
 
     #[test]
-    fn steps_parse() {
-        assert_eq!(parse_steps("full", 0.0).unwrap(), Sampling::Full);
-        assert!(matches!(
-            parse_steps("50", 0.0).unwrap(),
-            Sampling::Respaced { .. }
-        ));
-        assert!(
-            matches!(parse_steps("ddim25", 0.5).unwrap(), Sampling::Ddim { eta, .. } if eta == 0.5)
-        );
-        for bad in ["", "fast", "ddim", "ddim0", "0", "1,x"] {
-            assert!(parse_steps(bad, 0.0).is_err(), "{bad}");
-        }
+    fn steps_come_from_the_flag_then_the_preset_then_the_bundle() {
+        let text = r#"{"format": "facecast-holistic", "version": 1, "face": "f.json",
+            "audio_encoder": "w.json", "face_layout": {"groups": [{"kind": "jaw"}]}}"#;
+        let mut bundle: Bundle = serde_json::from_str(text).unwrap();
+        let args = |a: &[&str]| Cli::parse_from([&["t"], a].concat()).m;
+        let respaced = |s: &str| Sampling::Respaced {
+            steps: facecast_runtime::diffusion::StepSubset::Spec(s.into()),
+        };
+        let none = args(&[]);
+        assert_eq!(none.sampling(&bundle, None).unwrap(), Sampling::Full);
+        assert_eq!(none.sampling(&bundle, Some("10")).unwrap(), respaced("10"));
+        bundle.offline_steps = Some("50".into());
+        assert_eq!(none.sampling(&bundle, None).unwrap(), respaced("50"));
+        assert_eq!(none.sampling(&bundle, Some("10")).unwrap(), respaced("10"));
+        let flag = args(&["--steps", "full"]);
+        assert_eq!(flag.sampling(&bundle, None).unwrap(), Sampling::Full);
+        assert_eq!(flag.sampling(&bundle, Some("10")).unwrap(), Sampling::Full);
+        let e = args(&["--steps", "fast"])
+            .sampling(&bundle, None)
+            .unwrap_err();
+        assert!(format!("{e:#}").starts_with("--steps: "), "{e:#}");
     }
 
     #[test]
     fn a_model_folder_means_its_holistic_json() {
-        #[derive(clap::Parser)]
-        struct Cli {
-            #[command(flatten)]
-            m: ModelArgs,
-        }
         let path = |arg: &std::path::Path| {
-            use clap::Parser;
             Cli::parse_from(["t", "--model", arg.to_str().unwrap()])
                 .m
                 .bundle_path()

@@ -188,7 +188,7 @@ pub fn run_render(a: RenderArgs) -> Result<()> {
     for k in 0..a.samples {
         let mut margs = a.model.clone();
         margs.seed = a.model.seed.wrapping_add(k as u64);
-        let synth = margs.load("full")?;
+        let synth = margs.load(None)?;
         let t = std::time::Instant::now();
         let mut bar = progress_bar("render");
         let v = render(&synth, &audio, None, opts, Some(&mut bar))?;
@@ -273,7 +273,7 @@ pub fn parse_keyframes(spec: &str, frames: usize) -> Result<Vec<bool>> {
 
 pub fn run_edit(a: EditArgs) -> Result<()> {
     let opts = a.windows.options()?;
-    let synth = a.model.load("full")?;
+    let synth = a.model.load(None)?;
     let channel: ChannelSelect = a.channel.parse()?;
     let audio = load_for_model(&a.audio, channel)?;
     let anim = Recording::load(&a.animation)?;

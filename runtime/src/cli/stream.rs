@@ -171,7 +171,7 @@ fn run_engine(
     stop: &AtomicBool,
 ) -> Result<StreamStats> {
     let preset: Preset = o.preset.parse()?;
-    let synth = m.load(&preset.steps().to_string())?;
+    let synth = m.load(Some(&preset.steps().to_string()))?;
     let model = StreamingSynth::new(
         synth,
         FeatureOptions {

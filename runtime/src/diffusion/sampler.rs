@@ -61,6 +61,37 @@ impl StepSubset {
     }
 }
 
+impl Sampling {
+    /// `full`, `50` (respaced), `ddim25`, or a list of original steps `10,20,30`; `eta` is DDIM's.
+    pub fn parse(spec: &str, eta: f64) -> Result<Self> {
+        let s = spec.trim();
+        if s.eq_ignore_ascii_case("full") {
+            return Ok(Self::Full);
+        }
+        if let Some(n) = s.strip_prefix("ddim") {
+            if n.parse::<usize>().map_or(true, |n| n == 0) {
+                return Err(Error::InvalidInput(format!(
+                    "steps `{spec}`: expected ddimN with N ≥ 1"
+                )));
+            }
+            return Ok(Self::Ddim {
+                steps: StepSubset::Spec(s.to_string()),
+                eta,
+            });
+        }
+        if s.split(',')
+            .all(|p| p.trim().parse::<usize>().is_ok_and(|n| n > 0))
+        {
+            return Ok(Self::Respaced {
+                steps: StepSubset::Spec(s.to_string()),
+            });
+        }
+        Err(Error::InvalidInput(format!(
+            "steps `{spec}`: expected `full`, a step count such as `50`, or `ddim25`"
+        )))
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Method {
     Ancestral,
@@ -623,5 +654,28 @@ impl Sampler {
             }
         }
         Ok(x_in.narrow(2, 0, shape[2])?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn steps_parse() {
+        assert_eq!(Sampling::parse("full", 0.0).unwrap(), Sampling::Full);
+        assert_eq!(
+            Sampling::parse(" 50 ", 0.0).unwrap(),
+            Sampling::Respaced {
+                steps: StepSubset::Spec("50".into())
+            }
+        );
+        assert!(
+            matches!(Sampling::parse("ddim25", 0.5).unwrap(), Sampling::Ddim { eta, .. } if eta == 0.5)
+        );
+        for bad in ["", "fast", "ddim", "ddim0", "0", "1,x"] {
+            let e = Sampling::parse(bad, 0.0).unwrap_err().to_string();
+            assert!(e.contains(&format!("`{bad}`")), "{bad}: {e}");
+        }
     }
 }

@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 use facecast_protocol::Layout;
 use serde::{Deserialize, Serialize};
 
+use crate::diffusion::Sampling;
 use crate::{Error, Result};
 
 pub const BUNDLE_FORMAT: &str = "facecast-holistic";
@@ -79,6 +80,12 @@ pub struct Bundle {
     /// changes.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stream_window: Option<usize>,
+    /// Diffusion steps of offline `render` and `edit` when `--steps` is not given (`full`, `N`
+    /// respaced, `ddimN`); streaming keeps its preset's. Absent: `full`, as the authors sample.
+    /// A model trained here can be measured better at fewer steps than at all T (the default
+    /// model's TRAINING.md measures it), and is faster there.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub offline_steps: Option<String>,
 }
 
 impl Bundle {
@@ -114,6 +121,12 @@ impl Bundle {
                 });
             }
         }
+        if let Some(s) = &b.offline_steps {
+            Sampling::parse(s, 0.0).map_err(|e| Error::File {
+                path: path.into(),
+                message: format!("offline_steps: {e}"),
+            })?;
+        }
         if let Some(s) = b.head_std {
             if s.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
                 return Err(Error::File {
@@ -132,6 +145,13 @@ impl Bundle {
             path: path.into(),
             source,
         })
+    }
+
+    /// The sampling of an offline render without `--steps`: `offline_steps`, else all T.
+    pub fn offline_sampling(&self, eta: f64) -> Result<Sampling> {
+        self.offline_steps
+            .as_deref()
+            .map_or(Ok(Sampling::Full), |s| Sampling::parse(s, eta))
     }
 
     /// `p` resolved against the bundle file's folder.

@@ -1375,6 +1375,7 @@ pub fn write_model(
         guidance: 1.0,
         description,
         stream_window,
+        offline_steps: None,
     };
     if let Some((hc, ht, mean, std, hd)) = head {
         let head_dir = mk(out.join("head"))?;
