@@ -753,6 +753,110 @@ fn training_is_deterministic_and_resume_equals_an_uninterrupted_run() {
     }
 }
 
+/// `ema_decay`: the written face is the moving average of the weights, not the last ones (the
+/// optimisation itself is unchanged), validation reads the average, and a run resumed mid-phase
+/// continues the same average.
+#[test]
+fn the_ema_run_writes_the_average_and_resumes_it() {
+    let plain = TrainConfig {
+        face_steps: 1,
+        head_steps: 0,
+        ..tiny_cfg()
+    };
+    let (prep, _) = prepared("ema", &plain);
+    let run = |name: &str, cfg: &TrainConfig, stop: Option<usize>, resume: bool| {
+        train(
+            &prep,
+            cfg,
+            &RunPaths {
+                out: if resume {
+                    std::env::temp_dir()
+                        .join(format!("facecast-train-{}-{name}", std::process::id()))
+                } else {
+                    tmp(name)
+                },
+                resume,
+                stop_after: stop,
+            },
+            &mut quiet(),
+        )
+        .unwrap()
+    };
+    let ema = TrainConfig {
+        ema_decay: 0.999,
+        ..plain.clone()
+    };
+    // One step: the average is 0.1·initial + 0.9·the step's weights (the warm-up's first decay).
+    let (a, b) = (
+        run("ema-plain", &plain, None, false),
+        run("ema-one", &ema, None, false),
+    );
+    let init = snapshot(
+        &ParamSet::init_face(
+            &face_config(&prep, &plain),
+            plain.diffusion_steps,
+            plain.seed,
+            &Device::Cpu,
+        )
+        .unwrap(),
+    );
+    let (last, avg) = (snapshot(&a.face), snapshot(&b.face));
+    let mut moved = 0usize;
+    for (k, w1) in &last {
+        let w0 = &init[k];
+        for ((x0, x1), e) in w0.iter().zip(w1).zip(&avg[k]) {
+            assert!(
+                (e - (0.1 * x0 + 0.9 * x1)).abs() < 1e-6,
+                "{k}: {e} vs {x0}, {x1}"
+            );
+            moved += usize::from(x0 != x1);
+        }
+    }
+    assert!(moved > 100, "the step moved {moved} weights");
+    assert_ne!(last, avg);
+    let val = |t: &facecast_runtime::train::diffusion_train::Trained| {
+        t.history.iter().find_map(|h| h.val).unwrap()
+    };
+    assert_ne!(val(&a), val(&b), "validation reads the average");
+
+    // Six steps with a checkpoint at 3, interrupted at 4 and resumed: the same average.
+    let six = TrainConfig {
+        face_steps: 6,
+        ..ema.clone()
+    };
+    let whole = run("ema-six", &six, None, false);
+    let _ = run("ema-stop", &six, Some(4), false);
+    let resumed = run("ema-stop", &six, None, true);
+    assert_eq!(snapshot(&whole.face), snapshot(&resumed.face));
+    let plain_six = run(
+        "ema-plain-six",
+        &TrainConfig {
+            ema_decay: 0.0,
+            ..six.clone()
+        },
+        None,
+        false,
+    );
+    assert_ne!(snapshot(&whole.face), snapshot(&plain_six.face));
+    assert!(train(
+        &prep,
+        &TrainConfig {
+            ema_decay: 1.0,
+            ..plain.clone()
+        },
+        &RunPaths {
+            out: tmp("ema-bad"),
+            resume: false,
+            stop_after: None,
+        },
+        &mut quiet(),
+    )
+    .err()
+    .unwrap()
+    .to_string()
+    .contains("EMA decay 1"));
+}
+
 #[test]
 fn trained_model_folder_renders_and_finetune_changes_only_style_and_output() {
     for extensions in [false, true] {

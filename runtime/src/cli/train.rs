@@ -104,6 +104,10 @@ pub struct TrainArgs {
     /// elsewhere (facecast's extension; 1 = the paper's plain mean).
     #[arg(long, value_name = "W", default_value_t = 1.0)]
     pub closure_weight: f64,
+    /// Keep an exponential moving average of the weights with this decay (e.g. 0.999, about
+    /// the last 1000 steps) and write it as the model; validation reads it too (0 = off).
+    #[arg(long, value_name = "DECAY", default_value_t = 0.0)]
+    pub ema: f64,
     /// Continue from OUT/checkpoint (same options required).
     #[arg(long)]
     pub resume: bool,
@@ -144,6 +148,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         posterior_tempering: a.posterior_tempering,
         posterior_tempering_share: a.posterior_tempering_share,
         closure_weight: a.closure_weight,
+        ema_decay: a.ema,
         ..TrainConfig::default()
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;

@@ -28,6 +28,7 @@ use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{load_tensors, save_tensors, AdamW, ParamSet};
 use super::dataset::{channels_of, select_channels, ClipEntry, Dataset, Split};
+use super::ema::Ema;
 use crate::diffusion::schedule::Schedule;
 use crate::diffusion::{DiffusionConfig, NoiseConfig, NoiseSchedule, VarianceType};
 use crate::models::face_unet::{FaceUnet, FaceUnetConfig, POSTERIOR, POSTERIOR_BIAS};
@@ -103,6 +104,10 @@ pub struct TrainConfig {
     /// certain audio too. 1 is the paper's plain mean; validation stays unweighted.
     #[serde(default = "unweighted")]
     pub closure_weight: f64,
+    /// Decay of an exponential moving average of the weights (`ema`), which validation and the
+    /// written model use in place of the last weights; 0 = off (the paper's recipe).
+    #[serde(default)]
+    pub ema_decay: f64,
 }
 
 fn unweighted() -> f64 {
@@ -149,6 +154,7 @@ impl Default for TrainConfig {
             posterior_tempering: no_tempering(),
             posterior_tempering_share: half(),
             closure_weight: unweighted(),
+            ema_decay: 0.0,
         }
     }
 }
@@ -191,6 +197,12 @@ impl TrainConfig {
             return bad(format!(
                 "closure weight {} must be at least 1 (1 is unweighted)",
                 self.closure_weight
+            ));
+        }
+        if !(0.0..1.0).contains(&self.ema_decay) {
+            return bad(format!(
+                "EMA decay {} must be within [0, 1) (0 is off)",
+                self.ema_decay
             ));
         }
         let f = self.face_multiple();
@@ -1034,6 +1046,8 @@ struct PhaseLoop<'a> {
     part: Part,
     params: &'a ParamSet,
     opt: &'a mut AdamW,
+    /// The weights' moving average, updated after every step (validation reads it).
+    ema: Option<&'a mut Ema>,
     first_step: usize,
     steps: usize,
     /// Stop after this step of the phase (checkpointed).
@@ -1110,25 +1124,50 @@ pub fn train(
         log(&format!("resuming at {} step {}", s.phase, s.step));
         state = s;
     }
-    let save =
-        |state: &State, face: &ParamSet, fo: &AdamW, head: &ParamSet, ho: &AdamW| -> Result<()> {
-            face.save(&ck.join("face.safetensors"), &HashMap::new())?;
-            save_tensors(&fo.state()?, &ck.join("face.adam.safetensors"))?;
-            if state.phase != "face" {
-                head.save(&ck.join("head.safetensors"), &HashMap::new())?;
-                save_tensors(&ho.state()?, &ck.join("head.adam.safetensors"))?;
-            }
-            write_json(&ck.join("state.json"), state)
-        };
+    // `ema` is the running phase's average.
+    let save = |state: &State,
+                face: &ParamSet,
+                fo: &AdamW,
+                head: &ParamSet,
+                ho: &AdamW,
+                ema: Option<&Ema>|
+     -> Result<()> {
+        face.save(&ck.join("face.safetensors"), &HashMap::new())?;
+        save_tensors(&fo.state()?, &ck.join("face.adam.safetensors"))?;
+        if state.phase != "face" {
+            head.save(&ck.join("head.safetensors"), &HashMap::new())?;
+            save_tensors(&ho.state()?, &ck.join("head.adam.safetensors"))?;
+        }
+        if let Some(e) = ema {
+            save_tensors(
+                e.tensors(),
+                &ck.join(format!("{}.ema.safetensors", state.phase)),
+            )?;
+        }
+        write_json(&ck.join("state.json"), state)
+    };
+    // The phase's moving average, continued from the checkpoint when resuming mid-phase.
+    let start_ema = |params: &ParamSet, phase: &str, state: &State| -> Result<Option<Ema>> {
+        if cfg.ema_decay == 0.0 {
+            return Ok(None);
+        }
+        let mut e = Ema::new(params, cfg.ema_decay)?;
+        if paths.resume && state.phase == phase && state.step > 0 {
+            e.restore(&load_tensors(&ck.join(format!("{phase}.ema.safetensors")))?)?;
+        }
+        Ok(Some(e))
+    };
 
     if state.phase == "face" {
         let val = validation_batches(prep, cfg, Part::Face, None, &dev)?;
         let first = state.step;
+        let mut ema = start_ema(&face, "face", &state)?;
         let complete = run_phase(
             PhaseLoop {
                 part: Part::Face,
                 params: &face,
                 opt: &mut face_opt,
+                ema: ema.as_mut(),
                 first_step: first,
                 steps: cfg.face_steps,
                 stop: paths.stop_after,
@@ -1145,7 +1184,7 @@ pub fn train(
                 let m = FaceUnet::load(&face_cfg, w, &dev)?;
                 mean_val(&val, |b| face_loss(&m, &sched, b, cfg.vel_weight))
             },
-            |st, fo| save(st, &face, fo, &head, &head_opt),
+            |st, fo, e| save(st, &face, fo, &head, &head_opt, e),
         )?;
         if !complete {
             return Ok(Trained {
@@ -1157,24 +1196,30 @@ pub fn train(
                 complete: false,
             });
         }
+        // From here on (the head's conditioning, the written model) the face is the average.
+        if let Some(e) = &ema {
+            face.assign(e.tensors())?;
+        }
         state.phase = if prep.has_head && cfg.head_steps > 0 {
             "head".into()
         } else {
             "done".into()
         };
         state.step = 0;
-        save(&state, &face, &face_opt, &head, &head_opt)?;
+        save(&state, &face, &face_opt, &head, &head_opt, None)?;
     }
     if state.phase == "head" {
         let face_model = FaceUnet::load(&face_cfg, &face.weights(), &dev)?;
         let val = validation_batches(prep, cfg, Part::Head, None, &dev)?;
         let first = state.step;
         let mut ho = head_opt;
+        let mut ema = start_ema(&head, "head", &state)?;
         let complete = run_phase(
             PhaseLoop {
                 part: Part::Head,
                 params: &head,
                 opt: &mut ho,
+                ema: ema.as_mut(),
                 first_step: first,
                 steps: cfg.head_steps,
                 stop: paths.stop_after.map(|n| n.saturating_sub(cfg.face_steps)),
@@ -1191,7 +1236,7 @@ pub fn train(
                 let m = HeadUnet::load(&head_cfg, w, &dev)?;
                 mean_val(&val, |b| head_loss(&m, &face_model, &sched, b, cfg))
             },
-            |st, o| save(st, &face, &face_opt, &head, o),
+            |st, o, e| save(st, &face, &face_opt, &head, o, e),
         )?;
         if !complete {
             return Ok(Trained {
@@ -1203,9 +1248,12 @@ pub fn train(
                 complete: false,
             });
         }
+        if let Some(e) = &ema {
+            head.assign(e.tensors())?;
+        }
         state.phase = "done".into();
         state.step = 0;
-        save(&state, &face, &face_opt, &head, &ho)?;
+        save(&state, &face, &face_opt, &head, &ho, None)?;
     }
     Ok(Trained {
         face,
@@ -1218,7 +1266,7 @@ pub fn train(
 }
 
 fn run_phase<S, V, C>(
-    lp: PhaseLoop,
+    mut lp: PhaseLoop,
     cfg: &TrainConfig,
     state: &mut State,
     log: &mut dyn FnMut(&str),
@@ -1229,7 +1277,7 @@ fn run_phase<S, V, C>(
 where
     S: Fn(&crate::models::unet_blocks::WeightMap, usize) -> Result<Loss>,
     V: Fn(&crate::models::unet_blocks::WeightMap) -> Result<Option<f32>>,
-    C: FnMut(&State, &AdamW) -> Result<()>,
+    C: FnMut(&State, &AdamW, Option<&Ema>) -> Result<()>,
 {
     let name = match lp.part {
         Part::Face => "face",
@@ -1249,13 +1297,19 @@ where
             )));
         }
         lp.opt.backward_step(&loss.total)?;
+        if let Some(e) = lp.ema.as_deref_mut() {
+            e.update(lp.params, step)?;
+        }
         recent += v as f64;
         recent_n += 1;
         let done = step + 1;
         let last = done == lp.steps;
         let do_val = cfg.val_every > 0 && (done % cfg.val_every == 0 || last);
         let val = if do_val {
-            val_loss(&lp.params.weights())?
+            val_loss(&match lp.ema.as_deref() {
+                Some(e) => e.weights(lp.params),
+                None => lp.params.weights(),
+            })?
         } else {
             None
         };
@@ -1288,7 +1342,7 @@ where
         let stop = lp.stop == Some(done) && !last;
         if (cfg.checkpoint_every > 0 && done % cfg.checkpoint_every == 0 && !last) || stop {
             state.step = done;
-            checkpoint(state, lp.opt)?;
+            checkpoint(state, lp.opt, lp.ema.as_deref())?;
         }
         if stop {
             log(&format!(

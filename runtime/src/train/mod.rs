@@ -5,6 +5,7 @@ pub mod conv_ops;
 pub mod dataset;
 pub mod dense_ops;
 pub mod diffusion_train;
+pub mod ema;
 pub mod encoder;
 pub mod encoder_augment;
 pub mod wav2vec2_grad;
