@@ -316,16 +316,7 @@ impl ParamSet {
     /// Overwrites the variables with tensors of the same names and shapes.
     pub fn assign(&self, tensors: &HashMap<String, Tensor>) -> Result<()> {
         for (k, v) in &self.vars {
-            let t = tensors
-                .get(k)
-                .ok_or_else(|| Error::MissingTensor { name: k.clone() })?;
-            if t.dims() != v.dims() {
-                return Err(Error::TensorShape {
-                    name: k.clone(),
-                    expected: v.dims().to_vec(),
-                    found: t.dims().to_vec(),
-                });
-            }
+            let t = matching(tensors, k, v.dims())?;
             v.set(&t.to_dtype(DType::F32)?)?;
         }
         Ok(())
@@ -338,6 +329,25 @@ impl ParamSet {
         }
         save_tensors(&m, path)
     }
+}
+
+/// `tensors[name]`, refused when absent or not of shape `dims`.
+pub fn matching<'a>(
+    tensors: &'a HashMap<String, Tensor>,
+    name: &str,
+    dims: &[usize],
+) -> Result<&'a Tensor> {
+    let t = tensors.get(name).ok_or_else(|| Error::MissingTensor {
+        name: name.to_string(),
+    })?;
+    if t.dims() != dims {
+        return Err(Error::TensorShape {
+            name: name.to_string(),
+            expected: dims.to_vec(),
+            found: t.dims().to_vec(),
+        });
+    }
+    Ok(t)
 }
 
 pub fn save_tensors(m: &HashMap<String, Tensor>, path: &Path) -> Result<()> {

@@ -199,12 +199,7 @@ impl TrainConfig {
                 self.closure_weight
             ));
         }
-        if !(0.0..1.0).contains(&self.ema_decay) {
-            return bad(format!(
-                "EMA decay {} must be within [0, 1) (0 is off)",
-                self.ema_decay
-            ));
-        }
+        super::ema::check_decay(self.ema_decay)?;
         let f = self.face_multiple();
         if !self.window.is_multiple_of(f) {
             return bad(format!(

@@ -10,9 +10,20 @@ use std::collections::HashMap;
 
 use candle_core::Tensor;
 
-use super::checkpoint::ParamSet;
+use super::checkpoint::{matching, ParamSet};
 use crate::models::unet_blocks::WeightMap;
 use crate::{Error, Result};
+
+/// A decay is within [0, 1) (0: the average is the last weights; `facecast train` reads 0 as off).
+pub fn check_decay(decay: f64) -> Result<()> {
+    if (0.0..1.0).contains(&decay) {
+        Ok(())
+    } else {
+        Err(Error::InvalidInput(format!(
+            "EMA decay {decay} must be within [0, 1) (0 is off)"
+        )))
+    }
+}
 
 pub struct Ema {
     decay: f64,
@@ -23,15 +34,10 @@ pub struct Ema {
 impl Ema {
     /// Starts the average at the parameters' current values.
     pub fn new(params: &ParamSet, decay: f64) -> Result<Self> {
-        if !(0.0..1.0).contains(&decay) {
-            return Err(Error::InvalidInput(format!(
-                "EMA decay {decay} must be within [0, 1)"
-            )));
-        }
+        check_decay(decay)?;
         let mut average = HashMap::new();
-        for name in params.names() {
-            let v = params.var(name).expect("a listed variable");
-            average.insert(name.clone(), v.as_tensor().detach().copy()?);
+        for (name, v) in params.select(&[]) {
+            average.insert(name, v.as_tensor().detach().copy()?);
         }
         Ok(Self { decay, average })
     }
@@ -64,17 +70,7 @@ impl Ema {
     /// Replaces the average with a checkpoint's.
     pub fn restore(&mut self, tensors: &HashMap<String, Tensor>) -> Result<()> {
         for (name, avg) in self.average.iter_mut() {
-            let t = tensors
-                .get(name)
-                .ok_or_else(|| Error::MissingTensor { name: name.clone() })?;
-            if t.dims() != avg.dims() {
-                return Err(Error::TensorShape {
-                    name: name.clone(),
-                    expected: avg.dims().to_vec(),
-                    found: t.dims().to_vec(),
-                });
-            }
-            *avg = t.clone();
+            *avg = matching(tensors, name, avg.dims())?.clone();
         }
         Ok(())
     }
