@@ -13,6 +13,25 @@ use crate::kernels::packed::{self, PackedLinear};
 use crate::kernels::tensor::Values;
 use crate::{Error, Result};
 
+/// `tensors[name]`, refused when absent or not of shape `dims`.
+pub fn matching<'a>(
+    tensors: &'a HashMap<String, Tensor>,
+    name: &str,
+    dims: &[usize],
+) -> Result<&'a Tensor> {
+    let t = tensors.get(name).ok_or_else(|| Error::MissingTensor {
+        name: name.to_string(),
+    })?;
+    if t.dims() != dims {
+        return Err(Error::TensorShape {
+            name: name.to_string(),
+            expected: dims.to_vec(),
+            found: t.dims().to_vec(),
+        });
+    }
+    Ok(t)
+}
+
 /// Named tensors of a checkpoint, with shape-checked access and a record of what was used, so a
 /// loader can reject tensors that the configuration does not explain (a strict load).
 pub struct WeightMap {
@@ -64,16 +83,7 @@ impl WeightMap {
 
     /// The tensor `name` as f32 on `device`, which must have exactly `shape`.
     pub fn get(&self, name: &str, shape: &[usize], device: &Device) -> Result<Tensor> {
-        let t = self.tensors.get(name).ok_or_else(|| Error::MissingTensor {
-            name: name.to_string(),
-        })?;
-        if t.dims() != shape {
-            return Err(Error::TensorShape {
-                name: name.to_string(),
-                expected: shape.to_vec(),
-                found: t.dims().to_vec(),
-            });
-        }
+        let t = matching(&self.tensors, name, shape)?;
         self.mark(name);
         Ok(t.to_dtype(DType::F32)?.to_device(device)?)
     }

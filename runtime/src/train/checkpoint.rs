@@ -17,7 +17,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::models::face_unet::FaceUnetConfig;
 use crate::models::head_unet::HeadUnetConfig;
-use crate::models::unet_blocks::{level_widths, NormKind, WeightMap};
+use crate::models::unet_blocks::{level_widths, matching, NormKind, WeightMap};
 use crate::{Error, Result};
 
 /// How a tensor starts.
@@ -329,25 +329,6 @@ impl ParamSet {
         }
         save_tensors(&m, path)
     }
-}
-
-/// `tensors[name]`, refused when absent or not of shape `dims`.
-pub fn matching<'a>(
-    tensors: &'a HashMap<String, Tensor>,
-    name: &str,
-    dims: &[usize],
-) -> Result<&'a Tensor> {
-    let t = tensors.get(name).ok_or_else(|| Error::MissingTensor {
-        name: name.to_string(),
-    })?;
-    if t.dims() != dims {
-        return Err(Error::TensorShape {
-            name: name.to_string(),
-            expected: dims.to_vec(),
-            found: t.dims().to_vec(),
-        });
-    }
-    Ok(t)
 }
 
 pub fn save_tensors(m: &HashMap<String, Tensor>, path: &Path) -> Result<()> {

@@ -10,8 +10,8 @@ use std::collections::HashMap;
 
 use candle_core::Tensor;
 
-use super::checkpoint::{matching, ParamSet};
-use crate::models::unet_blocks::WeightMap;
+use super::checkpoint::ParamSet;
+use crate::models::unet_blocks::{matching, WeightMap};
 use crate::{Error, Result};
 
 /// A decay is within [0, 1) (0: the average is the last weights; `facecast train` reads 0 as off).
