@@ -857,6 +857,74 @@ fn the_ema_run_writes_the_average_and_resumes_it() {
     .contains("EMA decay 1"));
 }
 
+/// `head_ema_decay`: the head keeps its own average, or none (0), while the face is averaged
+/// either way; absent, the head uses the face's decay.
+#[test]
+fn the_head_ema_decay_is_the_heads_own() {
+    let both = TrainConfig {
+        face_steps: 1,
+        head_steps: 1,
+        ema_decay: 0.999,
+        ..tiny_cfg()
+    };
+    let (prep, _) = prepared("head-ema", &both);
+    let run = |name: &str, cfg: &TrainConfig| {
+        let t = train(
+            &prep,
+            cfg,
+            &RunPaths {
+                out: tmp(name),
+                resume: false,
+                stop_after: None,
+            },
+            &mut quiet(),
+        )
+        .unwrap();
+        (snapshot(&t.face), snapshot(t.head.as_ref().unwrap()))
+    };
+    let face_only = TrainConfig {
+        head_ema_decay: Some(0.0),
+        ..both.clone()
+    };
+    let (face_a, head_a) = run("head-ema-both", &both);
+    let (face_b, head_last) = run("head-ema-face-only", &face_only);
+    assert_eq!(
+        face_a, face_b,
+        "the face's average does not depend on the head's"
+    );
+    // The head's initial weights, drawn from the seed as `train` draws them.
+    let init = snapshot(
+        &ParamSet::init_head(
+            &head_config(&both),
+            both.diffusion_steps,
+            both.seed ^ 0x4845_4144,
+            &Device::Cpu,
+        )
+        .unwrap(),
+    );
+    let mut moved = 0usize;
+    for (k, w1) in &head_last {
+        for ((x0, x1), e) in init[k].iter().zip(w1).zip(&head_a[k]) {
+            assert!(
+                (e - (0.1 * x0 + 0.9 * x1)).abs() < 1e-6,
+                "{k}: {e} vs {x0}, {x1}"
+            );
+            moved += usize::from(x0 != x1);
+        }
+    }
+    // The head's zero-initialised output layer leaves most gradients of its first step at 0.
+    assert!(moved > 10, "the head's step moved {moved} weights");
+    // Its own decay, refused by name as the face's is.
+    let e = TrainConfig {
+        head_ema_decay: Some(1.5),
+        ..both.clone()
+    }
+    .validate()
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("the head's EMA decay 1.5"), "{e}");
+}
+
 #[test]
 fn trained_model_folder_renders_and_finetune_changes_only_style_and_output() {
     for extensions in [false, true] {

@@ -108,6 +108,9 @@ pub struct TrainArgs {
     /// the last 1000 steps) and write it as the model; validation reads it too (0 = off).
     #[arg(long, value_name = "DECAY", default_value_t = 0.0)]
     pub ema: f64,
+    /// The head's own --ema decay (default: the same as --ema; 0 = the head's last weights).
+    #[arg(long, value_name = "DECAY")]
+    pub head_ema: Option<f64>,
     /// Continue from OUT/checkpoint (same options required).
     #[arg(long)]
     pub resume: bool,
@@ -149,6 +152,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         posterior_tempering_share: a.posterior_tempering_share,
         closure_weight: a.closure_weight,
         ema_decay: a.ema,
+        head_ema_decay: a.head_ema,
         ..TrainConfig::default()
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;

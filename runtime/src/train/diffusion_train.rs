@@ -108,6 +108,11 @@ pub struct TrainConfig {
     /// written model use in place of the last weights; 0 = off (the paper's recipe).
     #[serde(default)]
     pub ema_decay: f64,
+    /// The head's own decay, when it should differ from the face's (`ema_decay`): the head
+    /// trains for fewer steps, so the same decay averages a larger share of its early weights.
+    /// Absent: `ema_decay`; 0 = the head's last weights.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub head_ema_decay: Option<f64>,
 }
 
 fn unweighted() -> f64 {
@@ -155,11 +160,17 @@ impl Default for TrainConfig {
             posterior_tempering_share: half(),
             closure_weight: unweighted(),
             ema_decay: 0.0,
+            head_ema_decay: None,
         }
     }
 }
 
 impl TrainConfig {
+    /// The decay of the head's moving average (0 = off).
+    pub fn head_decay(&self) -> f64 {
+        self.head_ema_decay.unwrap_or(self.ema_decay)
+    }
+
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::InvalidInput(m));
         if self.batch == 0 || self.window < 2 || self.head_window < 2 {
@@ -199,7 +210,8 @@ impl TrainConfig {
                 self.closure_weight
             ));
         }
-        super::ema::check_decay(self.ema_decay)?;
+        super::ema::check_decay(self.ema_decay, "EMA decay")?;
+        super::ema::check_decay(self.head_decay(), "the head's EMA decay")?;
         let f = self.face_multiple();
         if !self.window.is_multiple_of(f) {
             return bad(format!(
@@ -1143,10 +1155,15 @@ pub fn train(
     };
     // The phase's moving average, continued from the checkpoint when resuming mid-phase.
     let start_ema = |params: &ParamSet, phase: &str, state: &State| -> Result<Option<Ema>> {
-        if cfg.ema_decay == 0.0 {
+        let decay = if phase == "face" {
+            cfg.ema_decay
+        } else {
+            cfg.head_decay()
+        };
+        if decay == 0.0 {
             return Ok(None);
         }
-        let mut e = Ema::new(params, cfg.ema_decay)?;
+        let mut e = Ema::new(params, decay)?;
         if paths.resume && state.phase == phase && state.step > 0 {
             e.restore(&load_tensors(&ck.join(format!("{phase}.ema.safetensors")))?)?;
         }

@@ -15,12 +15,12 @@ use crate::models::unet_blocks::{matching, WeightMap};
 use crate::{Error, Result};
 
 /// A decay is within [0, 1) (0: the average is the last weights; `facecast train` reads 0 as off).
-pub fn check_decay(decay: f64) -> Result<()> {
+pub fn check_decay(decay: f64, what: &str) -> Result<()> {
     if (0.0..1.0).contains(&decay) {
         Ok(())
     } else {
         Err(Error::InvalidInput(format!(
-            "EMA decay {decay} must be within [0, 1) (0 is off)"
+            "{what} {decay} must be within [0, 1) (0 is off)"
         )))
     }
 }
@@ -34,7 +34,7 @@ pub struct Ema {
 impl Ema {
     /// Starts the average at the parameters' current values.
     pub fn new(params: &ParamSet, decay: f64) -> Result<Self> {
-        check_decay(decay)?;
+        check_decay(decay, "EMA decay")?;
         let mut average = HashMap::new();
         for (name, v) in params.select(&[]) {
             average.insert(name, v.as_tensor().detach().copy()?);
