@@ -625,14 +625,6 @@ fn score_seed(a: &EvalArgs, targets: &[Target], fit: &EnergyFit, dir: &Path) -> 
 impl SeedScores {
     /// The headline figures of this seed.
     fn figures(&self, seed: u64) -> SeedFigures {
-        let rel = |s: f64, o: f64| streaming::relative_difference(s, o).unwrap_or(f64::NAN);
-        let stream = self.stream.as_ref().map(|(st, b)| {
-            [
-                rel(st.jaw_pearson(), self.off.jaw_pearson()),
-                rel(st.recall(), self.off.recall()),
-                rel(b.model_ba(), self.off_beats.model_ba()),
-            ]
-        });
         SeedFigures {
             seed,
             offline: [
@@ -642,13 +634,16 @@ impl SeedScores {
                 self.off_beats.model_ba(),
             ],
             closed: self.off.closure.closed_model,
-            stream,
+            stream: self
+                .stream
+                .as_ref()
+                .map(|(st, b)| [st.jaw_pearson(), st.recall(), b.model_ba()]),
         }
     }
 }
 
-/// jawOpen Pearson, closure recall, false-closure share and head BA offline, and the
-/// streaming-vs-offline relative differences of jawOpen, closure and BA.
+/// jawOpen Pearson, closure recall, false-closure share and head BA offline, and jawOpen,
+/// closure and BA through the streaming engine.
 struct SeedFigures {
     seed: u64,
     offline: [f64; 4],
@@ -667,6 +662,20 @@ const STREAM_FIGURES: [&str; 3] = [
     "stream_closure_relative_difference",
     "stream_head_ba_relative_difference",
 ];
+/// The offline figure (index into `offline`) each streaming figure is compared with.
+const STREAM_OFFLINE: [usize; 3] = [0, 1, 3];
+
+impl SeedFigures {
+    /// Streaming relative to offline, per figure (NaN where the offline figure is 0 or undefined).
+    fn stream_relative(&self) -> Option<[f64; 3]> {
+        self.stream.map(|st| {
+            std::array::from_fn(|i| {
+                streaming::relative_difference(st[i], self.offline[STREAM_OFFLINE[i]])
+                    .unwrap_or(f64::NAN)
+            })
+        })
+    }
+}
 
 /// Median of the finite values (NaN when there are none).
 fn median(v: &[f64]) -> f64 {
@@ -695,8 +704,8 @@ fn by_seed(seeds: &[SeedFigures]) -> Value {
             m.insert((*k).into(), json!(v));
         }
         m.insert("bilabials_closed".into(), json!(f.closed));
-        if let Some(st) = f.stream {
-            for (k, v) in STREAM_FIGURES.iter().zip(st) {
+        if let Some(rel) = f.stream_relative() {
+            for (k, v) in STREAM_FIGURES.iter().zip(rel) {
                 m.insert((*k).into(), json!(v));
             }
         }
@@ -709,19 +718,34 @@ fn by_seed(seeds: &[SeedFigures]) -> Value {
     }
     let closed: Vec<f64> = seeds.iter().map(|f| f.closed as f64).collect();
     med.insert("bilabials_closed".into(), json!(median(&closed)));
+    // Pooled: the seeds' mean streaming figure against their mean offline figure. One seed's
+    // head BA moves by ±25 % between seeds, so its per-seed differences are mostly noise.
+    let mut pooled = serde_json::Map::new();
     if seeds.iter().all(|f| f.stream.is_some()) {
         for (i, k) in STREAM_FIGURES.iter().enumerate() {
             let v: Vec<f64> = seeds
                 .iter()
-                .filter_map(|f| f.stream.map(|s| s[i]))
+                .filter_map(|f| f.stream_relative().map(|s| s[i]))
                 .collect();
             med.insert((*k).into(), json!(median(&v)));
+            let both: Vec<(f64, f64)> = seeds
+                .iter()
+                .filter_map(|f| f.stream.map(|s| (s[i], f.offline[STREAM_OFFLINE[i]])))
+                .filter(|(s, o)| s.is_finite() && o.is_finite())
+                .collect();
+            let n = both.len() as f64;
+            let (s, o) = both
+                .iter()
+                .fold((0.0, 0.0), |(a, b), (s, o)| (a + s / n, b + o / n));
+            // None (null) where no seed has both, or the mean offline figure is 0.
+            pooled.insert((*k).into(), json!(streaming::relative_difference(s, o)));
         }
     }
     json!({
-        "definition": "the offline (and streaming) figures with seeds seed .. seed+N−1 (--seeds N), each clip in the same style; the sections above are the first seed's",
+        "definition": "the offline (and streaming) figures with seeds seed .. seed+N−1 (--seeds N), each clip in the same style; the sections above are the first seed's. median: of the seeds' figures; pooled: the seeds' mean streaming figure relative to their mean offline figure",
         "seeds": seeds.iter().map(row).collect::<Vec<_>>(),
         "median": Value::Object(med),
+        "pooled": Value::Object(pooled),
     })
 }
 
@@ -903,41 +927,55 @@ mod tests {
         assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
         assert_eq!(median(&[4.0, 1.0, f64::NAN, 2.0, 3.0]), 2.5);
         assert!(median(&[f64::NAN]).is_nan());
-        let f = |seed: u64, recall: f64, closed: usize, ba: f64| SeedFigures {
+        // Offline BA `ba` and streamed BA `st`; jawOpen and closure stream as offline.
+        let f = |seed: u64, recall: f64, closed: usize, ba: f64, st: f64| SeedFigures {
             seed,
-            offline: [0.9, recall, 0.01, 0.3],
+            offline: [0.9, recall, 0.01, ba],
             closed,
-            stream: Some([0.0, 0.0, ba]),
+            stream: Some([0.9, recall, st]),
         };
-        assert_eq!(by_seed(&[f(1, 0.8, 8, 0.1)]), Value::Null);
+        assert_eq!(by_seed(&[f(1, 0.8, 8, 0.3, 0.3)]), Value::Null);
         let r = by_seed(&[
-            f(1, 0.8, 8, 0.1),
-            f(2, 0.9, 9, -0.2),
-            f(3, 0.7, 7, f64::NAN),
+            f(1, 0.8, 8, 0.2, 0.3),
+            f(2, 0.9, 9, 0.4, 0.3),
+            f(3, 0.7, 7, 0.3, f64::NAN),
         ]);
         assert_eq!(r["seeds"].as_array().unwrap().len(), 3);
         assert_eq!(r["seeds"][1]["seed"], 2);
         assert_eq!(r["seeds"][1]["closure_recall"], 0.9);
-        assert_eq!(r["median"]["closure_recall"], 0.8);
-        assert_eq!(r["median"]["bilabials_closed"], 8.0);
-        // A seed whose BA is undefined is left out of that median.
         assert!(
-            (r["median"]["stream_head_ba_relative_difference"]
+            (r["seeds"][1]["stream_head_ba_relative_difference"]
                 .as_f64()
                 .unwrap()
-                + 0.05)
+                + 0.25)
                 .abs()
                 < 1e-12
         );
+        assert_eq!(r["median"]["closure_recall"], 0.8);
+        assert_eq!(r["median"]["bilabials_closed"], 8.0);
+        assert_eq!(r["median"]["stream_closure_relative_difference"], 0.0);
+        // A seed whose BA is undefined is left out of that median (+50 % and −25 %) and of the
+        // pooled figure (mean streamed 0.3 against mean offline 0.3).
+        let ba = |sec: &str| {
+            r[sec]["stream_head_ba_relative_difference"]
+                .as_f64()
+                .unwrap()
+        };
+        assert!((ba("median") - 0.125).abs() < 1e-12, "{}", ba("median"));
+        assert!(ba("pooled").abs() < 1e-12, "{}", ba("pooled"));
+        // An offline figure of 0 leaves the pooled difference undefined.
+        let r = by_seed(&[f(1, 0.0, 0, 0.3, 0.3), f(2, 0.0, 0, 0.3, 0.3)]);
+        assert!(r["pooled"]["stream_closure_relative_difference"].is_null());
         // Without streaming figures the medians have none.
         let no_stream = |seed| SeedFigures {
             stream: None,
-            ..f(seed, 0.8, 8, 0.0)
+            ..f(seed, 0.8, 8, 0.3, 0.3)
         };
         let r = by_seed(&[no_stream(1), no_stream(2)]);
         assert!(r["median"]
             .get("stream_closure_relative_difference")
             .is_none());
+        assert_eq!(r["pooled"], json!({}));
     }
 
     #[test]
