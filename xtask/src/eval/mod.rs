@@ -718,8 +718,8 @@ fn by_seed(seeds: &[SeedFigures]) -> Value {
     }
     let closed: Vec<f64> = seeds.iter().map(|f| f.closed as f64).collect();
     med.insert("bilabials_closed".into(), json!(median(&closed)));
-    // Pooled: the seeds' mean streaming figure against their mean offline figure. One seed's
-    // head BA moves by ±25 % between seeds, so its per-seed differences are mostly noise.
+    // Pooled: the seeds' mean streaming figure against their mean offline figure. The head BA's
+    // streaming difference moves by up to 40 % from seed to seed, so one seed's is mostly noise.
     let mut pooled = serde_json::Map::new();
     if seeds.iter().all(|f| f.stream.is_some()) {
         for (i, k) in STREAM_FIGURES.iter().enumerate() {
