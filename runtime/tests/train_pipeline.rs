@@ -982,6 +982,11 @@ fn trained_model_renders_and_finetunes(extensions: bool) {
     ] {
         assert_eq!(manifest.contains(flag), extensions, "{flag} in {manifest}");
     }
+    // The head is written to sample with the x0 clamp, which streaming needs.
+    let head: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("head/manifest.json")).unwrap())
+            .unwrap();
+    assert_eq!(head["diffusion"]["clip_denoised"], true, "{head}");
     let synth = Holistic::load(&bundle, opts.clone()).unwrap();
     let lay = synth.layout();
     assert_eq!(lay.len(), 58);

@@ -1501,7 +1501,9 @@ pub fn train_model(
             h.snapshot()?,
             prep.head_mean,
             prep.head_std,
-            cfg.diffusion(false),
+            // Clamped: streamed without the x0 clamp, a trained head diverges (each window's
+            // output is the next one's in-painted context; models/default/TRAINING.md).
+            cfg.diffusion(true),
         )),
         None => None,
     };
