@@ -244,12 +244,15 @@ impl TrainConfig {
         1 << (self.ch_multi.len().max(1) - 1)
     }
 
-    pub fn diffusion(&self, clip_denoised: bool) -> DiffusionConfig {
+    /// The written models' diffusion, for the face and the head alike. x0 clamped: streamed
+    /// without the clamp, a trained head diverges (each window's output is the next one's
+    /// in-painted context; models/default/TRAINING.md).
+    pub fn diffusion(&self) -> DiffusionConfig {
         DiffusionConfig {
             noise_schedule: NoiseSchedule::Cosine,
             diffusion_steps: self.diffusion_steps,
             model_var_type: VarianceType::FixedSmall,
-            clip_denoised,
+            clip_denoised: true,
         }
     }
 }
@@ -1154,26 +1157,22 @@ pub fn train(
         write_json(&ck.join("state.json"), state)
     };
     // The phase's moving average, continued from the checkpoint when resuming mid-phase.
-    let start_ema = |params: &ParamSet, phase: &str, state: &State| -> Result<Option<Ema>> {
-        let decay = if phase == "face" {
-            cfg.ema_decay
-        } else {
-            cfg.head_decay()
+    let start_ema =
+        |params: &ParamSet, phase: &str, decay: f64, state: &State| -> Result<Option<Ema>> {
+            if decay == 0.0 {
+                return Ok(None);
+            }
+            let mut e = Ema::new(params, decay)?;
+            if paths.resume && state.phase == phase && state.step > 0 {
+                e.restore(&load_tensors(&ck.join(format!("{phase}.ema.safetensors")))?)?;
+            }
+            Ok(Some(e))
         };
-        if decay == 0.0 {
-            return Ok(None);
-        }
-        let mut e = Ema::new(params, decay)?;
-        if paths.resume && state.phase == phase && state.step > 0 {
-            e.restore(&load_tensors(&ck.join(format!("{phase}.ema.safetensors")))?)?;
-        }
-        Ok(Some(e))
-    };
 
     if state.phase == "face" {
         let val = validation_batches(prep, cfg, Part::Face, None, &dev)?;
         let first = state.step;
-        let mut ema = start_ema(&face, "face", &state)?;
+        let mut ema = start_ema(&face, "face", cfg.ema_decay, &state)?;
         let complete = run_phase(
             PhaseLoop {
                 part: Part::Face,
@@ -1225,7 +1224,7 @@ pub fn train(
         let val = validation_batches(prep, cfg, Part::Head, None, &dev)?;
         let first = state.step;
         let mut ho = head_opt;
-        let mut ema = start_ema(&head, "head", &state)?;
+        let mut ema = start_ema(&head, "head", cfg.head_decay(), &state)?;
         let complete = run_phase(
             PhaseLoop {
                 part: Part::Head,
@@ -1501,9 +1500,7 @@ pub fn train_model(
             h.snapshot()?,
             prep.head_mean,
             prep.head_std,
-            // Clamped: streamed without the x0 clamp, a trained head diverges (each window's
-            // output is the next one's in-painted context; models/default/TRAINING.md).
-            cfg.diffusion(true),
+            cfg.diffusion(),
         )),
         None => None,
     };
@@ -1512,7 +1509,7 @@ pub fn train_model(
         &t.face_cfg,
         t.face.snapshot()?,
         encoder,
-        cfg.diffusion(true),
+        cfg.diffusion(),
         &prep.face_layout,
         &prep.face_template,
         head,

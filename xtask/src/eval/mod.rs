@@ -733,12 +733,11 @@ fn by_seed(seeds: &[SeedFigures]) -> Value {
                 .filter_map(|f| f.stream.map(|s| (s[i], f.offline[STREAM_OFFLINE[i]])))
                 .filter(|(s, o)| s.is_finite() && o.is_finite())
                 .collect();
-            let n = both.len() as f64;
-            let (s, o) = both
-                .iter()
-                .fold((0.0, 0.0), |(a, b), (s, o)| (a + s / n, b + o / n));
-            // None (null) where no seed has both, or the mean offline figure is 0.
-            pooled.insert((*k).into(), json!(streaming::relative_difference(s, o)));
+            let mean =
+                |f: fn(&(f64, f64)) -> f64| both.iter().map(f).sum::<f64>() / both.len() as f64;
+            // None (null) where no seed has both (NaN means), or the mean offline figure is 0.
+            let rel = streaming::relative_difference(mean(|p| p.0), mean(|p| p.1));
+            pooled.insert((*k).into(), json!(rel));
         }
     }
     json!({
