@@ -32,6 +32,7 @@ fn main() {
             osc_host: "127.0.0.1".into(),
             character: "bench".into(),
             model_path: String::new(),
+            map: String::new(),
         });
         set_param(&params, "port", port as f32);
         let mut p = Facecast::with_params(params);

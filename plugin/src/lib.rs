@@ -15,16 +15,16 @@ mod worker;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 
-use facecast_runtime::engine::plan::FPS;
-use facecast_runtime::engine::Preset;
+use facecast_protocol::clock::FPS;
+use facecast_engine::Preset;
 use nice_plug::prelude::*;
 
 use delay::DelayLine;
 pub use params::{FacecastParams, PresetChoice, ProfileChoice, TextSettings};
-use shared::{wall_ns, Control};
+use facecast_engine::source::host::{wall_ns, Control, HostRing, HostSetup};
 pub use shared::{EngineState, Shared};
 use transport::{Edge, TransportTracker};
-use worker::{Setup, Worker};
+use worker::Worker;
 
 /// Highest sample rate the delay line is sized for.
 pub const MAX_SAMPLE_RATE: f32 = 192_000.0;
@@ -50,72 +50,31 @@ pub fn latency_samples(preset: Preset, sample_rate: f32) -> u32 {
 
 /// Audio-thread state, built in `activate` (all allocation happens there).
 struct Realtime {
-    audio: rtrb::Producer<f32>,
-    controls: rtrb::Producer<Control>,
+    ring: HostRing,
     delay: DelayLine,
     transport: TransportTracker,
     sample_rate: f32,
     offline: bool,
     preset: Preset,
-    /// Mono samples handed over or dropped so far (the stream position controls refer to).
-    pos: u64,
-    /// Samples dropped and not yet announced to the worker.
-    gap: u64,
     next_anchor: u64,
     /// Send a restart before the next block (after activate and reset).
     restart: bool,
 }
 
 impl Realtime {
-    /// Queues a control for the worker. A pending gap is announced first, so that controls and
-    /// samples reach the worker in stream order.
+    /// Queues a control for the engine (counted as lost when its ring is full).
     fn control(&mut self, c: Control, shared: &Shared) {
-        if !self.announce_gap() || self.controls.push(c).is_err() {
+        if !self.ring.control(c) {
             shared.lost_controls.fetch_add(1, Ordering::Relaxed);
         }
     }
 
-    /// Tells the worker about samples dropped since the last announcement; false when the control
-    /// ring is full (the gap stays pending).
-    fn announce_gap(&mut self) -> bool {
-        if self.gap == 0 {
-            return true;
-        }
-        let at = self.pos - self.gap;
-        let samples = self.gap;
-        if self.controls.push(Control::Gap { at, samples }).is_err() {
-            return false;
-        }
-        self.gap = 0;
-        true
-    }
-
     /// Hands the block's mono downmix to the ring (or counts it as dropped).
     fn hand_over(&mut self, channels: &[&mut [f32]], shared: &Shared) {
-        let n = channels.first().map_or(0, |c| c.len());
-        // While samples are being dropped the gap stays open; once there is room again it is
-        // announced and the samples follow it.
-        let room = self.audio.slots();
-        let fit = if room > 0 && self.announce_gap() {
-            n.min(room)
-        } else {
-            0
-        };
-        if let Ok(chunk) = self.audio.write_chunk_uninit(fit) {
-            let scale = 1.0 / channels.len().max(1) as f32;
-            // Subnormal input is zeroed with bit tests before any arithmetic touches it: on many
-            // CPUs an add or multiply on a subnormal takes a slow path many times as long.
-            let flush = |x: f32| if x.is_subnormal() { 0.0 } else { x };
-            chunk.fill_from_iter(
-                (0..fit).map(|i| channels.iter().map(|c| flush(c[i])).sum::<f32>() * scale),
-            );
-        }
-        if fit < n {
-            let lost = (n - fit) as u64;
-            self.gap += lost;
+        let lost = self.ring.hand_over(channels);
+        if lost > 0 {
             shared.dropped_samples.fetch_add(lost, Ordering::Relaxed);
         }
-        self.pos += n as u64;
     }
 }
 
@@ -158,7 +117,7 @@ impl Facecast {
         if let Some(rt) = self.rt.as_mut() {
             // Samples dropped at the very end still count: the worker sends their frames (made
             // from silence), so the animation covers all the audio the host played.
-            if !rt.announce_gap() {
+            if !rt.ring.announce_gap() {
                 self.shared.lost_controls.fetch_add(1, Ordering::Relaxed);
             }
         }
@@ -240,9 +199,8 @@ impl Plugin for Facecast {
         } else {
             RING_SECONDS
         };
-        let (audio, audio_rx) = rtrb::RingBuffer::new((sr * seconds) as usize);
-        let (controls, controls_rx) = rtrb::RingBuffer::new(1024);
-        let setup = Setup {
+        let (ring, audio_rx, controls_rx) = HostRing::new((sr * seconds) as usize, 1024);
+        let setup = HostSetup {
             sample_rate: sr.round() as u32,
             offline,
         };
@@ -262,15 +220,12 @@ impl Plugin for Facecast {
             }
         }
         self.rt = Some(Realtime {
-            audio,
-            controls,
+            ring,
             delay,
             transport: TransportTracker::default(),
             sample_rate: sr,
             offline,
             preset,
-            pos: 0,
-            gap: 0,
             next_anchor: 0,
             restart: true,
         });
@@ -327,7 +282,7 @@ impl Plugin for Facecast {
                 Edge::Started(p) => Some((true, p)),
                 Edge::Jumped(p) => Some((true, Some(p))),
                 Edge::Stopped => {
-                    let at = rt.pos;
+                    let at = rt.ring.pos();
                     rt.control(Control::End { at }, shared);
                     // The stream goes on (stopped transport, e.g. input monitoring) unless the
                     // user asked for frames only while playing.
@@ -339,23 +294,23 @@ impl Plugin for Facecast {
         if let Some((playing, host_pos)) = restart {
             rt.restart = false;
             let c = Control::Restart {
-                at: rt.pos,
+                at: rt.ring.pos(),
                 playing,
                 host_pos,
                 wall_ns: wall_ns(),
             };
             rt.control(c, shared);
-            rt.next_anchor = rt.pos + (rt.sample_rate * ANCHOR_EVERY_S) as u64;
-        } else if !rt.offline && rt.pos >= rt.next_anchor {
+            rt.next_anchor = rt.ring.pos() + (rt.sample_rate * ANCHOR_EVERY_S) as u64;
+        } else if !rt.offline && rt.ring.pos() >= rt.next_anchor {
             // No anchors while samples are being dropped: the stall is the worker's, not time's.
-            if rt.gap == 0 && rt.controls.slots() > CONTROL_RESERVE {
+            if rt.ring.pending_gap() == 0 && rt.ring.control_slots() > CONTROL_RESERVE {
                 let c = Control::Anchor {
-                    at: rt.pos,
+                    at: rt.ring.pos(),
                     wall_ns: wall_ns(),
                 };
                 rt.control(c, shared);
             }
-            rt.next_anchor = rt.pos + (rt.sample_rate * ANCHOR_EVERY_S) as u64;
+            rt.next_anchor = rt.ring.pos() + (rt.sample_rate * ANCHOR_EVERY_S) as u64;
         }
 
         let channels = buffer.as_slice();

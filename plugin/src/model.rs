@@ -4,10 +4,10 @@
 
 use std::path::{Path, PathBuf};
 
-use facecast_runtime::diffusion::{Sampling, StepSubset};
-use facecast_runtime::engine::Preset;
-use facecast_runtime::synth::streaming::{FeatureOptions, StreamingSynth};
-use facecast_runtime::synth::{Bundle, Holistic, SynthOptions};
+use facecast_model::diffusion::{Sampling, StepSubset};
+use facecast_engine::Preset;
+use facecast_model::synth::streaming::{FeatureOptions, StreamingSynth};
+use facecast_model::synth::{Bundle, Holistic, SynthOptions};
 use nice_plug::prelude::nice_warn;
 
 macro_rules! default_file {
@@ -109,7 +109,7 @@ pub fn load(s: &ModelSettings) -> Result<StreamingSynth, String> {
     load_from(&path, s).map_err(|e| format!("model {}: {e}", path.display()))
 }
 
-fn load_from(path: &Path, s: &ModelSettings) -> facecast_runtime::Result<StreamingSynth> {
+fn load_from(path: &Path, s: &ModelSettings) -> facecast_model::Result<StreamingSynth> {
     let bundle = Bundle::read(path)?;
     let opts = SynthOptions {
         sampling: Sampling::Respaced {
@@ -141,7 +141,7 @@ mod tests {
         let s = ModelSettings::new(String::new(), Preset::LowLatency, 0, 1.0, 3);
         assert_eq!(s.steps, 5);
         let m = load(&s).unwrap();
-        use facecast_runtime::engine::WindowModel;
+        use facecast_engine::WindowModel;
         assert!(!m.layout().is_empty());
     }
 

@@ -3,7 +3,7 @@
 use std::sync::{Arc, Mutex};
 
 use facecast_protocol::osc::Profile;
-use facecast_runtime::engine::Preset;
+use facecast_engine::Preset;
 use nice_plug::prelude::*;
 
 /// OSC dialect, as the host shows it.
@@ -64,17 +64,22 @@ pub struct TextSettings {
     pub character: String,
     /// Model bundle (`holistic.json`); empty = the default model built into the plugin.
     pub model_path: String,
+    /// Rig map applied to the frames sent (as `facecast stream --map`): a JSON/CSV map file or
+    /// `builtin:arkit-vrm0`; empty = none.
+    #[serde(default)]
+    pub map: String,
 }
 
 impl TextSettings {
-    /// `FACECAST_OSC_HOST`, `FACECAST_CHARACTER` and `FACECAST_MODEL`, else 127.0.0.1, `default`
-    /// and the built-in model.
+    /// `FACECAST_OSC_HOST`, `FACECAST_CHARACTER`, `FACECAST_MODEL` and `FACECAST_MAP`, else
+    /// 127.0.0.1, `default`, the built-in model and no map.
     pub fn from_env() -> Self {
         let var = |k: &str, d: &str| std::env::var(k).unwrap_or_else(|_| d.to_string());
         Self {
             osc_host: var("FACECAST_OSC_HOST", "127.0.0.1"),
             character: var("FACECAST_CHARACTER", "default"),
             model_path: var("FACECAST_MODEL", ""),
+            map: var("FACECAST_MAP", ""),
         }
     }
 }
@@ -106,6 +111,15 @@ pub struct FacecastParams {
     /// Gain on the motion sent (expressiveness).
     #[id = "expressiveness"]
     pub expressiveness: FloatParam,
+    /// Procedural blinks on the ARKit eyeBlink channels (as `--blinks`).
+    #[id = "blinks"]
+    pub blinks: BoolParam,
+    /// Procedural gaze with micro-saccades (as `--gaze`).
+    #[id = "gaze"]
+    pub gaze: BoolParam,
+    /// One Euro smoothing of every channel group (as `--smooth one-euro`).
+    #[id = "smoothing"]
+    pub smoothing: BoolParam,
     /// The audio encoder and face projections in bfloat16 on AMX tiles (`--precision bf16`):
     /// what lets official-size models stream in real time on a CPU that has AMX.
     #[id = "bf16"]
@@ -156,6 +170,9 @@ impl FacecastParams {
             seed: IntParam::new("Seed", 10, IntRange::Linear { min: 0, max: 9999 })
                 .non_automatable(),
             head_motion: BoolParam::new("Head motion", true),
+            blinks: BoolParam::new("Blinks", false).non_automatable(),
+            gaze: BoolParam::new("Gaze", false).non_automatable(),
+            smoothing: BoolParam::new("Smoothing", false).non_automatable(),
             bf16: BoolParam::new("Precision bf16 (AMX)", false).non_automatable(),
             expressiveness: FloatParam::new(
                 "Expressiveness",

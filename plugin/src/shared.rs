@@ -1,38 +1,7 @@
-//! What the audio thread tells the worker, and the counters everyone can read without a lock.
+//! The counters and the state everyone can read without a lock (the messages from the audio
+//! thread to the engine are the engine's [`facecast_engine::source::host::Control`]).
 
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicU8, Ordering};
-
-/// A message from `process` to the worker, placed at a position of the mono stream (samples
-/// handed over plus samples dropped), so the worker applies it between exactly the right samples.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Control {
-    /// A new animation stream starts here (activation, reset, transport start or jump). `host_pos`
-    /// is the host's timeline position of this sample when the transport plays and says.
-    Restart {
-        at: u64,
-        playing: bool,
-        host_pos: Option<i64>,
-        wall_ns: u64,
-    },
-    /// The transport stopped: the stream so far ends here and its last frames are sent.
-    End { at: u64 },
-    /// Sample `at` reached the plugin at this wall-clock time (time tags follow the wall clock).
-    Anchor { at: u64, wall_ns: u64 },
-    /// The ring was full: `samples` samples from `at` were dropped; the worker puts silence in
-    /// their place so the animation keeps time with the host.
-    Gap { at: u64, samples: u64 },
-}
-
-impl Control {
-    pub fn at(&self) -> u64 {
-        match *self {
-            Control::Restart { at, .. }
-            | Control::End { at }
-            | Control::Anchor { at, .. }
-            | Control::Gap { at, .. } => at,
-        }
-    }
-}
 
 /// Where the engine is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -77,12 +46,4 @@ impl Shared {
     pub(crate) fn set_state(&self, s: EngineState) {
         self.state.store(s as u8, Ordering::Release);
     }
-}
-
-/// Wall-clock nanoseconds since the Unix epoch (a vDSO read: no lock, no allocation).
-pub fn wall_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
 }

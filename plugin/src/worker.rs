@@ -1,252 +1,136 @@
-//! The plugin's two worker threads.
-//!
-//! - ingest: drains the audio ring as fast as `process` fills it (repairs bad samples, resamples to
-//!   16 kHz) and queues the result. It does nothing slow, so even an offline render far faster than
-//!   real time does not overflow the ring.
-//! - engine: loads the model, runs the runtime's chunk scheduler on the queued audio, and hands
-//!   every committed frame, in order, to the runtime's OSC sender, with a time tag on the host's
-//!   timeline. In an offline render the queue simply grows while the model catches up.
+//! The plugin's engine thread: the engine's run loop ([`facecast_engine::run`]) on the plugin's
+//! ring ([`HostSource`]), with the plugin's parameters applied between two events by
+//! [`PluginControl`]: the model (reloaded when its settings change), the preset's plan, the OSC
+//! destination, the rig adapters (blinks, gaze, smoothing, a map) and the motion's shaping.
 
-use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use crossbeam_channel::{Receiver, RecvTimeoutError, Sender};
+use facecast_engine::rig::blinks::{BlinkConfig, GazeConfig};
+use facecast_engine::rig::retarget::map_from_spec;
+use facecast_engine::rig::smoothing::SmoothingConfig;
+use facecast_engine::rig::RigConfig;
+use facecast_engine::run::{self, Controller, Runner, Shaping, StreamOptions};
+use facecast_engine::sink::{OscDestination, OscSender};
+use facecast_engine::source::host::{Control, HostLink, HostSetup, HostSource};
+use facecast_engine::{Error, Preset, Scheduler, WindowModel, WindowPlan};
+use facecast_model::synth::streaming::StreamingSynth;
 use facecast_protocol::osc::OscConfig;
-use facecast_protocol::GroupKind;
-use facecast_runtime::audio::{sanitize, StreamResampler};
-use facecast_runtime::engine::plan::{FPS, SAMPLE_RATE};
-use facecast_runtime::engine::{Committed, Scheduler, WindowModel, WindowPlan};
-use facecast_runtime::sink::{OscDestination, OscSender};
-use facecast_runtime::synth::streaming::StreamingSynth;
 use nice_plug::prelude::*;
 
 use crate::model::{self, ModelSettings};
 use crate::params::FacecastParams;
-use crate::shared::{Control, EngineState, Shared};
+use crate::shared::{EngineState, Shared};
 
 /// In real time, the engine may trail the audio by this much before it skips ahead.
 const MAX_BACKLOG_S: f64 = 4.0;
 
-/// What ingest hands to the engine, in stream order.
-enum Item {
-    Audio(Vec<f32>),
-    Restart {
-        at: u64,
-        playing: bool,
-        host_pos: Option<i64>,
-        wall_ns: u64,
-    },
-    End,
-    Anchor {
-        at: u64,
-        wall_ns: u64,
-    },
-}
-
-/// Fixed facts of one activation.
-#[derive(Debug, Clone, Copy)]
-pub struct Setup {
-    pub sample_rate: u32,
-    /// Offline render: never skip audio to catch up, never rely on the wall clock.
-    pub offline: bool,
-}
-
-/// The running threads of one activation. Dropping the producers (deactivate) lets them finish
-/// the queued audio; [`Worker::abort`] stops them at the next window.
+/// The running engine thread of one activation. Dropping the ring's producers (deactivate) lets
+/// it finish the queued audio; [`Worker::abort`] stops it at the next event.
 pub struct Worker {
-    ingest: Option<JoinHandle<()>>,
     engine: Option<JoinHandle<()>>,
     abort: Arc<AtomicBool>,
 }
 
 impl Worker {
+    /// Starts the ingest and engine threads on the consumer ends of the plugin's ring.
     pub fn start(
-        setup: Setup,
+        setup: HostSetup,
         audio: rtrb::Consumer<f32>,
         controls: rtrb::Consumer<Control>,
         params: Arc<FacecastParams>,
         shared: Arc<Shared>,
     ) -> std::io::Result<Self> {
-        let abort = Arc::new(AtomicBool::new(false));
-        let (tx, rx) = crossbeam_channel::unbounded();
-        let ingest = {
-            let (abort, shared) = (abort.clone(), shared.clone());
-            std::thread::Builder::new()
-                .name("facecast-ingest".into())
-                .spawn(move || ingest(setup, audio, controls, tx, &shared, &abort))?
-        };
+        let source = HostSource::start(setup, audio, controls, shared.clone())?;
+        let abort = source.abort_handle();
         let engine = {
             let abort = abort.clone();
             std::thread::Builder::new()
                 .name("facecast-engine".into())
-                .spawn(move || Engine::new(setup, params, shared).run(rx, &abort))?
+                .spawn(move || engine(source, params, shared, &abort))?
         };
         Ok(Self {
-            ingest: Some(ingest),
             engine: Some(engine),
             abort,
         })
     }
 
+    /// Whether the engine thread has ended.
     pub fn is_finished(&self) -> bool {
-        self.ingest.as_ref().is_none_or(|h| h.is_finished())
-            && self.engine.as_ref().is_none_or(|h| h.is_finished())
+        self.engine.as_ref().is_none_or(|h| h.is_finished())
     }
 
+    /// Stops the threads at the next event, without the frames still owed.
     pub fn abort(&self) {
         self.abort.store(true, Ordering::Release);
     }
 
-    /// Waits for both threads (after the producers are gone or [`Self::abort`]).
+    /// Waits for the threads (after the producers are gone or [`Self::abort`]).
     pub fn join(mut self) {
-        for h in [self.ingest.take(), self.engine.take()]
-            .into_iter()
-            .flatten()
-        {
+        if let Some(h) = self.engine.take() {
             let _ = h.join();
         }
     }
 }
 
-fn ingest(
-    setup: Setup,
-    mut audio: rtrb::Consumer<f32>,
-    mut controls: rtrb::Consumer<Control>,
-    tx: Sender<Item>,
-    shared: &Shared,
-    abort: &AtomicBool,
-) {
-    let mut resampler = match StreamResampler::new(setup.sample_rate, SAMPLE_RATE) {
-        Ok(r) => Some(r),
-        Err(e) => {
-            nice_error!("facecast: {e}");
-            None
-        }
-    };
-    let mut raw = vec![0.0f32; 8192];
-    let mut out = Vec::new();
-    let mut pos = 0u64;
-    let push = |x: &[f32], r: &mut Option<StreamResampler>, out: &mut Vec<f32>| {
-        if let Some(r) = r.as_mut() {
-            if let Err(e) = r.push(x, out) {
-                nice_error!("facecast: resampling: {e}");
-            }
-        }
-    };
-    while !abort.load(Ordering::Acquire) {
-        if shared.pause_ingest.load(Ordering::Acquire) {
-            std::thread::sleep(Duration::from_millis(1));
-            continue;
-        }
-        // Samples first, then the next control: a control not yet visible was pushed after
-        // every sample counted here, so none of them lies past it.
-        let avail = audio.slots();
-        let next = controls.peek().ok().copied();
-        let limit = match next {
-            Some(c) => avail.min(c.at().saturating_sub(pos) as usize),
-            None => avail,
-        };
-        if limit > 0 {
-            let n = limit.min(raw.len());
-            let Ok(chunk) = audio.read_chunk(n) else {
-                break;
-            };
-            let (a, b) = chunk.as_slices();
-            raw[..a.len()].copy_from_slice(a);
-            raw[a.len()..n].copy_from_slice(b);
-            chunk.commit_all();
-            sanitize(&mut raw[..n]);
-            push(&raw[..n], &mut resampler, &mut out);
-            pos += n as u64;
-            if !out.is_empty() && tx.send(Item::Audio(std::mem::take(&mut out))).is_err() {
-                return;
-            }
-            continue;
-        }
-        if let Some(c) = next.filter(|c| c.at() <= pos) {
-            let _ = controls.pop();
-            let item = match c {
-                Control::Restart {
-                    playing,
-                    host_pos,
-                    wall_ns,
-                    ..
-                } => {
-                    if let Some(r) = resampler.as_mut() {
-                        r.reset();
-                    }
-                    Some(Item::Restart {
-                        at: pos,
-                        playing,
-                        host_pos,
-                        wall_ns,
-                    })
-                }
-                Control::End { .. } => {
-                    if let Some(r) = resampler.as_mut() {
-                        if let Err(e) = r.flush(&mut out) {
-                            nice_error!("facecast: resampling: {e}");
-                        }
-                        r.reset();
-                    }
-                    let _ = tx.send(Item::Audio(std::mem::take(&mut out)));
-                    Some(Item::End)
-                }
-                Control::Anchor { wall_ns, .. } => Some(Item::Anchor { at: pos, wall_ns }),
-                Control::Gap { samples, .. } => {
-                    nice_warn!(
-                        "facecast: cannot keep up{}: {samples} samples did not fit the ring and \
-                         are animated as silence",
-                        if setup.offline {
-                            " with the offline render"
-                        } else {
-                            ""
-                        }
-                    );
-                    // Silence of the same length keeps every later frame on the host's clock.
-                    let zeros = [0.0f32; 1024];
-                    let mut left = samples;
-                    while left > 0 {
-                        let m = left.min(zeros.len() as u64) as usize;
-                        push(&zeros[..m], &mut resampler, &mut out);
-                        left -= m as u64;
-                    }
-                    pos += samples;
-                    Some(Item::Audio(std::mem::take(&mut out)))
-                }
-            };
-            if let Some(item) = item {
-                if tx.send(item).is_err() {
-                    return;
-                }
-            }
-            continue;
-        }
-        if audio.is_abandoned() && audio.is_empty() && controls.is_empty() {
-            // Deactivated: the last frames still go out.
-            if let Some(r) = resampler.as_mut() {
-                let _ = r.flush(&mut out);
-            }
-            let _ = tx.send(Item::Audio(out));
-            let _ = tx.send(Item::End);
-            return;
-        }
-        std::thread::sleep(Duration::from_millis(1));
+impl HostLink for Shared {
+    fn latency_samples(&self) -> u32 {
+        self.latency.load(Ordering::Acquire)
+    }
+
+    fn ingest_paused(&self) -> bool {
+        self.pause_ingest.load(Ordering::Acquire)
+    }
+
+    fn warn(&self, message: &str) {
+        nice_warn!("{message}");
+    }
+
+    fn skipped(&self, samples: u64) {
+        self.skipped_samples.fetch_add(samples, Ordering::Relaxed);
     }
 }
 
-/// Where the current animation stream sits on the host's timeline.
-#[derive(Debug, Clone, Copy)]
-struct Segment {
-    /// Host-rate stream position of the segment's first sample.
-    start: u64,
-    /// Host timeline seconds of that sample (0 when the transport is stopped or unknown).
-    time0: f64,
-    /// Frame index the segment starts at (its time on the 30 fps grid).
-    index0: u64,
+fn engine(
+    mut source: HostSource,
+    params: Arc<FacecastParams>,
+    shared: Arc<Shared>,
+    abort: &AtomicBool,
+) {
+    shared.set_state(EngineState::Loading);
+    let opts = StreamOptions {
+        max_backlog_s: MAX_BACKLOG_S,
+        // An offline render must lose no frame; the engine thread may wait for the sender.
+        wait_for_sender: true,
+        ..StreamOptions::default()
+    };
+    let mut runner = Runner::<StreamingSynth>::new(None, opts);
+    let mut control = PluginControl::new(params, shared.clone());
+    if let Err(e) = run::run(&mut runner, &mut source, abort, &mut control) {
+        nice_error!("facecast: engine: {e}");
+    }
+    control.count(&runner);
+    // Everything queued was handled (or we were told to stop): send what is still waiting.
+    let (_, parts) = runner.finish(&source);
+    if let Some(e) = parts.error {
+        nice_error!("facecast: {e}");
+    }
+    if let Some(o) = parts.osc {
+        match o.finish() {
+            Ok(r) if r.frames_dropped > 0 || r.send_errors > 0 => nice_warn!(
+                "facecast: OSC: {} frames dropped, {} send errors{}",
+                r.frames_dropped,
+                r.send_errors,
+                r.last_send_error
+                    .map(|e| format!(" (last: {e})"))
+                    .unwrap_or_default()
+            ),
+            Ok(_) => {}
+            Err(e) => nice_error!("facecast: OSC: {e}"),
+        }
+    }
+    shared.set_state(EngineState::Idle);
 }
 
 /// OSC destination as the parameters describe it.
@@ -258,404 +142,259 @@ struct OscSettings {
     character: String,
 }
 
-struct Engine {
-    setup: Setup,
+/// Rig adapters as the parameters describe them.
+#[derive(Debug, Clone, PartialEq)]
+struct RigSettings {
+    blinks: bool,
+    gaze: bool,
+    smoothing: bool,
+    map: String,
+    seed: u64,
+}
+
+impl RigSettings {
+    fn config(&self) -> Result<RigConfig, Error> {
+        let mut cfg = RigConfig::default();
+        if !self.map.trim().is_empty() {
+            cfg.map = Some(map_from_spec(self.map.trim())?);
+        }
+        if self.blinks {
+            cfg.blinks = Some(BlinkConfig {
+                seed: self.seed,
+                ..BlinkConfig::default()
+            });
+        }
+        if self.gaze {
+            cfg.gaze = Some(GazeConfig {
+                seed: self.seed.wrapping_add(1),
+                ..GazeConfig::default()
+            });
+        }
+        let mut sm = SmoothingConfig::default();
+        if self.smoothing {
+            sm.add_smooth("one-euro")?;
+        }
+        cfg.smoothing = sm;
+        Ok(cfg)
+    }
+}
+
+/// The plugin's parameters, applied to the run loop between two events.
+struct PluginControl {
     params: Arc<FacecastParams>,
     shared: Arc<Shared>,
     model_settings: Option<ModelSettings>,
-    scheduler: Option<Scheduler<StreamingSynth>>,
-    plan_preset: Option<facecast_runtime::engine::Preset>,
+    plan_preset: Option<Preset>,
     osc_settings: Option<OscSettings>,
-    osc: Option<OscSender>,
-    osc_error: String,
+    rig_settings: Option<RigSettings>,
     model_error: String,
-    /// 16 kHz samples since the last restart, and the host-rate stream position of that restart.
-    fed_since_restart: u64,
-    restart_at: u64,
-    playing: bool,
-    host_pos_at_restart: Option<i64>,
-    /// The running segment, when the engine is producing frames.
-    segment: Option<Segment>,
-    anchors: VecDeque<(u64, u64)>,
-    backlog: VecDeque<Item>,
-    backlog_samples: u64,
+    osc_error: String,
+    rig_error: String,
+    adaptations_seen: usize,
+    frames_seen: u64,
 }
 
-impl Engine {
-    fn new(setup: Setup, params: Arc<FacecastParams>, shared: Arc<Shared>) -> Self {
+impl PluginControl {
+    fn new(params: Arc<FacecastParams>, shared: Arc<Shared>) -> Self {
         Self {
-            setup,
             params,
             shared,
             model_settings: None,
-            scheduler: None,
             plan_preset: None,
             osc_settings: None,
-            osc: None,
-            osc_error: String::new(),
+            rig_settings: None,
             model_error: String::new(),
-            fed_since_restart: 0,
-            restart_at: 0,
-            playing: false,
-            host_pos_at_restart: None,
-            segment: None,
-            anchors: VecDeque::new(),
-            backlog: VecDeque::new(),
-            backlog_samples: 0,
+            osc_error: String::new(),
+            rig_error: String::new(),
+            adaptations_seen: 0,
+            frames_seen: 0,
         }
     }
 
-    fn run(mut self, rx: Receiver<Item>, abort: &AtomicBool) {
-        self.shared.set_state(EngineState::Loading);
-        let mut disconnected = false;
-        while !abort.load(Ordering::Acquire) {
-            loop {
-                match rx.try_recv() {
-                    Ok(item) => self.queue(item),
-                    Err(crossbeam_channel::TryRecvError::Empty) => break,
-                    Err(crossbeam_channel::TryRecvError::Disconnected) => {
-                        disconnected = true;
-                        break;
-                    }
-                }
-            }
-            // Once deactivated, only the queued audio is left to finish, with the settings it
-            // was played with (an offline render can end before the model is even loaded).
-            if !disconnected || self.model_settings.is_none() {
-                self.refresh();
-            }
-            if !self.setup.offline {
-                self.keep_up();
-            }
-            match self.backlog.pop_front() {
-                Some(item) => {
-                    if let Item::Audio(x) = &item {
-                        self.backlog_samples -= x.len() as u64;
-                    }
-                    self.handle(item);
-                }
-                None if disconnected => break,
-                None => match rx.recv_timeout(Duration::from_millis(5)) {
-                    Ok(item) => self.queue(item),
-                    Err(RecvTimeoutError::Timeout) => {}
-                    Err(RecvTimeoutError::Disconnected) => disconnected = true,
-                },
-            }
-        }
-        // Everything queued was handled (or we were told to stop): send what is still waiting.
-        if let Some(o) = self.osc.take() {
-            match o.finish() {
-                Ok(r) if r.frames_dropped > 0 || r.send_errors > 0 => nice_warn!(
-                    "facecast: OSC: {} frames dropped, {} send errors{}",
-                    r.frames_dropped,
-                    r.send_errors,
-                    r.last_send_error
-                        .map(|e| format!(" (last: {e})"))
-                        .unwrap_or_default()
-                ),
-                Ok(_) => {}
-                Err(e) => nice_error!("facecast: OSC: {e}"),
-            }
-        }
-        self.shared.set_state(EngineState::Idle);
+    fn publish_error(&self) {
+        let e: Vec<&str> = [&self.model_error, &self.osc_error, &self.rig_error]
+            .into_iter()
+            .filter(|e| !e.is_empty())
+            .map(String::as_str)
+            .collect();
+        self.params.set_error(&e.join("; "));
     }
 
-    fn queue(&mut self, item: Item) {
-        if let Item::Audio(x) = &item {
-            self.backlog_samples += x.len() as u64;
-        }
-        self.backlog.push_back(item);
-    }
-
-    /// Real time only: if the model cannot keep up, make it cheaper; if it trails by seconds,
-    /// skip the queued audio (the frames would arrive long after the sound) and start afresh.
-    fn keep_up(&mut self) {
-        let behind = self.backlog_samples as f64 / SAMPLE_RATE as f64;
-        if behind < MAX_BACKLOG_S {
-            return;
-        }
-        if let Some(s) = self.scheduler.as_mut() {
-            if let Some(what) = s.model_mut().reduce_cost() {
-                nice_warn!("facecast: the engine is {behind:.1} s behind: {what}");
-            }
-        }
-        // Markers still apply in order; only the audio is skipped, and counted so that the
-        // timeline stays right.
-        self.end_segment(false);
-        let items: Vec<Item> = self.backlog.drain(..).collect();
-        self.backlog_samples = 0;
-        let mut skipped = 0u64;
-        for item in items {
-            match item {
-                Item::Audio(x) => {
-                    skipped += x.len() as u64;
-                    self.fed_since_restart += x.len() as u64;
-                }
-                other => self.handle(other),
-            }
-        }
+    /// Frames sent and adaptations since the last look, for the counters and the host's log.
+    fn count(&mut self, runner: &Runner<StreamingSynth>) {
+        let frames = runner.frames();
         self.shared
-            .skipped_samples
-            .fetch_add(skipped, Ordering::Relaxed);
-        nice_warn!("facecast: skipped {behind:.1} s of audio to catch up");
+            .frames_sent
+            .fetch_add(frames - self.frames_seen, Ordering::Relaxed);
+        self.frames_seen = frames;
+        for a in &runner.adaptations()[self.adaptations_seen..] {
+            nice_warn!("facecast: the engine fell behind: {}", a.action);
+        }
+        self.adaptations_seen = runner.adaptations().len();
     }
 
-    /// Picks up parameter changes: model settings (reload), preset (new plan), OSC destination.
-    fn refresh(&mut self) {
-        let p = self.params.clone();
-        let text = p.text();
-        let preset = p.preset.value().preset();
+    /// Reloads the model when its settings changed.
+    fn model(&mut self, runner: &mut Runner<StreamingSynth>, preset: Preset) {
+        let p = &self.params;
         let wanted = ModelSettings {
             bf16: p.bf16.value(),
             ..ModelSettings::new(
-                text.model_path.clone(),
+                p.text().model_path,
                 preset,
                 p.steps.value(),
                 p.guidance.value(),
                 p.seed.value(),
             )
         };
-        if self.model_settings.as_ref() != Some(&wanted) {
-            self.end_segment(false);
-            self.shared.set_state(EngineState::Loading);
-            self.scheduler = None;
-            self.plan_preset = None;
-            match model::load(&wanted) {
-                Ok(m) => {
-                    let plan = WindowPlan::from_preset(preset, m.frame_multiple());
-                    match plan.and_then(|plan| Scheduler::new(m, plan)) {
-                        Ok(s) => {
-                            nice_log!("facecast: model loaded ({} steps)", wanted.steps);
-                            self.model_error.clear();
-                            self.scheduler = Some(s);
-                            self.plan_preset = Some(preset);
+        if self.model_settings.as_ref() == Some(&wanted) {
+            return;
+        }
+        self.shared.set_state(EngineState::Loading);
+        let _ = runner.set_scheduler(None);
+        self.plan_preset = None;
+        match model::load(&wanted) {
+            Ok(m) => {
+                let plan = WindowPlan::from_preset(preset, m.frame_multiple());
+                match plan.and_then(|plan| Scheduler::new(m, plan)) {
+                    Ok(s) => {
+                        nice_log!("facecast: model loaded ({} steps)", wanted.steps);
+                        self.model_error.clear();
+                        let hop = s.plan().hop;
+                        // The reported latency follows the preset's hop: never lengthen it.
+                        runner.set_max_hop(hop);
+                        if let Err(e) = runner.set_scheduler(Some(s)) {
+                            self.rig_error = format!("rig: {e}");
+                            self.rig_settings = None;
                         }
-                        Err(e) => self.model_error = e.to_string(),
+                        self.plan_preset = Some(preset);
                     }
-                }
-                Err(e) => {
-                    nice_error!("facecast: {e}");
-                    self.model_error = e;
+                    Err(e) => self.model_error = e.to_string(),
                 }
             }
-            self.model_settings = Some(wanted);
-            self.publish_error();
-        }
-        if self.plan_preset != Some(preset) {
-            // A new geometry is a new stream.
-            self.end_segment(false);
-            if let Some(s) = self.scheduler.as_mut() {
-                let m = s.model_mut().frame_multiple();
-                match WindowPlan::from_preset(preset, m).and_then(|plan| s.set_plan(plan)) {
-                    Ok(()) => self.plan_preset = Some(preset),
-                    Err(e) => {
-                        self.model_error = format!("preset {}: {e}", preset.name());
-                        self.scheduler = None;
-                        self.publish_error();
-                    }
-                }
+            Err(e) => {
+                nice_error!("facecast: {e}");
+                self.model_error = e;
             }
         }
-        self.shared.set_state(if self.scheduler.is_some() {
-            EngineState::Running
-        } else {
-            EngineState::Failed
-        });
+        self.model_settings = Some(wanted);
+        self.publish_error();
+    }
 
+    /// A new preset is a new geometry, and a new stream.
+    fn plan(&mut self, runner: &mut Runner<StreamingSynth>, preset: Preset) {
+        if self.plan_preset == Some(preset) {
+            return;
+        }
+        let Some(s) = runner.scheduler_mut() else {
+            return;
+        };
+        let m = s.model_mut().frame_multiple();
+        match WindowPlan::from_preset(preset, m).and_then(|plan| s.set_plan(plan)) {
+            Ok(()) => {
+                let hop = s.plan().hop;
+                runner.interrupt();
+                runner.set_max_hop(hop);
+                self.plan_preset = Some(preset);
+            }
+            Err(e) => {
+                self.model_error = format!("preset {}: {e}", preset.name());
+                let _ = runner.set_scheduler(None);
+                self.publish_error();
+            }
+        }
+    }
+
+    fn osc(&mut self, runner: &mut Runner<StreamingSynth>) {
+        let p = &self.params;
+        let text = p.text();
         let osc = OscSettings {
             host: text.osc_host,
             port: p.osc_port.value().clamp(1, 65535) as u16,
             profile: p.profile.value().profile(),
             character: text.character,
         };
-        if self.osc_settings.as_ref() != Some(&osc) {
-            // The old sender sends what it has queued before the new one starts.
-            drop(self.osc.take());
-            let target = format!("{}:{}", osc.host.trim(), osc.port);
-            let cfg = OscConfig::new(osc.profile).with_character(&osc.character);
-            match OscDestination::new(&target, cfg).and_then(|d| OscSender::start(vec![d])) {
-                Ok(s) => {
-                    self.osc = Some(s);
-                    self.osc_error.clear();
-                }
-                Err(e) => {
-                    nice_error!("facecast: {e}");
-                    self.osc_error = e.to_string();
-                }
-            }
-            self.osc_settings = Some(osc);
-            self.publish_error();
+        if self.osc_settings.as_ref() == Some(&osc) {
+            return;
         }
+        // The old sender sends what it has queued before the new one starts.
+        drop(runner.set_osc(None));
+        let target = format!("{}:{}", osc.host.trim(), osc.port);
+        let cfg = OscConfig::new(osc.profile).with_character(&osc.character);
+        match OscDestination::new(&target, cfg).and_then(|d| OscSender::start(vec![d])) {
+            Ok(s) => {
+                runner.set_osc(Some(s));
+                self.osc_error.clear();
+            }
+            Err(e) => {
+                nice_error!("facecast: {e}");
+                self.osc_error = e.to_string();
+            }
+        }
+        self.osc_settings = Some(osc);
+        self.publish_error();
     }
 
-    fn publish_error(&self) {
-        let e = match (self.model_error.is_empty(), self.osc_error.is_empty()) {
-            (true, true) => String::new(),
-            (false, true) => self.model_error.clone(),
-            (true, false) => self.osc_error.clone(),
-            (false, false) => format!("{}; {}", self.model_error, self.osc_error),
+    fn rig(&mut self, runner: &mut Runner<StreamingSynth>) {
+        let p = &self.params;
+        let rig = RigSettings {
+            blinks: p.blinks.value(),
+            gaze: p.gaze.value(),
+            smoothing: p.smoothing.value(),
+            map: p.text().map,
+            seed: p.seed.value().max(0) as u64,
         };
-        self.params.set_error(&e);
-    }
-
-    fn handle(&mut self, item: Item) {
-        match item {
-            Item::Restart {
-                at,
-                playing,
-                host_pos,
-                wall_ns,
-            } => {
-                // A jump: nothing from before it may be sent after it.
-                self.end_segment(false);
-                self.restart_at = at;
-                self.fed_since_restart = 0;
-                self.playing = playing;
-                self.host_pos_at_restart = host_pos;
-                self.anchors.clear();
-                self.anchors.push_back((at, wall_ns));
-            }
-            Item::End => {
-                self.end_segment(true);
-                self.playing = false;
-                self.host_pos_at_restart = None;
-            }
-            Item::Anchor { at, wall_ns } => {
-                self.anchors.push_back((at, wall_ns));
-                // Keep a few behind the oldest frame still to come.
-                while self.anchors.len() > 64 {
-                    self.anchors.pop_front();
-                }
-            }
-            Item::Audio(x) => self.feed(&x),
-        }
-    }
-
-    /// Host-rate stream position after `fed` 16 kHz samples since the last restart.
-    fn host_pos_of(&self, fed: u64) -> u64 {
-        self.restart_at + fed * self.setup.sample_rate as u64 / SAMPLE_RATE as u64
-    }
-
-    fn wants_frames(&self) -> bool {
-        self.scheduler.is_some()
-            && self.params.enable.value()
-            && (self.playing || !self.params.only_while_playing.value())
-    }
-
-    fn feed(&mut self, x: &[f32]) {
-        if x.is_empty() {
+        if self.rig_settings.as_ref() == Some(&rig) {
             return;
         }
-        let want = self.wants_frames();
-        match (self.segment.is_some(), want) {
-            (true, false) => self.end_segment(true),
-            (false, true) => {
-                let start = self.host_pos_of(self.fed_since_restart);
-                let sr = self.setup.sample_rate as f64;
-                let time0 = match (self.playing, self.host_pos_at_restart) {
-                    (true, Some(p)) => (p as f64 + (start - self.restart_at) as f64) / sr,
-                    _ => 0.0,
-                };
-                self.segment = Some(Segment {
-                    start,
-                    time0,
-                    index0: (time0.max(0.0) * FPS as f64).round() as u64,
-                });
-                if let Some(s) = self.scheduler.as_mut() {
-                    s.reset();
-                }
-            }
-            _ => {}
-        }
-        self.fed_since_restart += x.len() as u64;
-        if self.segment.is_none() {
-            return;
-        }
-        let Some(mut s) = self.scheduler.take() else {
-            return;
-        };
-        // Short slices, so that a long queue never runs many windows between two looks at the
-        // parameters.
-        let slice = (s.plan().hop * SAMPLE_RATE as usize / FPS as usize).max(1);
-        let mut out = Vec::new();
-        let mut failed = None;
-        for part in x.chunks(slice) {
-            if let Err(e) = s.push_audio(part, &mut |c| out.push(c)) {
-                failed = Some(e);
-                break;
-            }
-            for c in out.drain(..) {
-                self.deliver(c);
+        match rig.config().and_then(|cfg| runner.set_rig(cfg)) {
+            Ok(()) => self.rig_error.clear(),
+            Err(e) => {
+                nice_error!("facecast: rig: {e}");
+                self.rig_error = format!("rig: {e}");
+                let _ = runner.set_rig(RigConfig::default());
             }
         }
-        self.scheduler = Some(s);
-        if let Some(e) = failed {
-            nice_error!("facecast: engine: {e}");
-            self.model_error = e.to_string();
-            self.publish_error();
-            self.end_segment(false);
+        self.rig_settings = Some(rig);
+        self.publish_error();
+    }
+}
+
+impl Controller<StreamingSynth, HostSource> for PluginControl {
+    fn refresh(&mut self, runner: &mut Runner<StreamingSynth>, source: &mut HostSource) {
+        self.count(runner);
+        // Once deactivated, only the queued audio is left to finish, with the settings it was
+        // played with (an offline render can end before the model is even loaded).
+        if !(source.is_disconnected() && self.model_settings.is_some()) {
+            let preset = self.params.preset.value().preset();
+            self.model(runner, preset);
+            self.plan(runner, preset);
+            self.shared.set_state(if runner.scheduler().is_some() {
+                EngineState::Running
+            } else {
+                EngineState::Failed
+            });
+            self.osc(runner);
+            self.rig(runner);
         }
+        let p = &self.params;
+        runner.set_shaping(Shaping {
+            gain: p.expressiveness.value(),
+            head: p.head_motion.value(),
+        });
+        runner.set_active(
+            p.enable.value() && (source.playing() || !p.only_while_playing.value()),
+        );
     }
 
-    /// Ends the running segment: `commit` sends the frames still owed for audio already given
-    /// (transport stop, disable); without it they are dropped (a jump makes them stale).
-    fn end_segment(&mut self, commit: bool) {
-        if self.segment.is_none() {
-            return;
-        }
-        if let Some(mut s) = self.scheduler.take() {
-            if commit {
-                let mut out = Vec::new();
-                if let Err(e) = s.flush(&mut |c| out.push(c)) {
-                    nice_error!("facecast: engine: {e}");
-                }
-                for c in out {
-                    self.deliver(c);
-                }
-            }
-            s.reset();
-            self.scheduler = Some(s);
-        }
-        self.segment = None;
+    fn failed(&mut self, _runner: &mut Runner<StreamingSynth>, error: Error) -> Result<(), Error> {
+        // Audio still passes through; the user sees the error, and the next segment tries again.
+        nice_error!("facecast: engine: {error}");
+        self.model_error = error.to_string();
+        self.publish_error();
+        Ok(())
     }
 
-    fn deliver(&mut self, c: Committed) {
-        let Some(seg) = self.segment else { return };
-        let mut frame = c.frame;
-        let k = frame.index();
-        let gain = self.params.expressiveness.value();
-        if gain != 1.0 {
-            frame.values_mut().iter_mut().for_each(|v| *v *= gain);
-        }
-        if !self.params.head_motion.value() {
-            for kind in [GroupKind::Global, GroupKind::Neck] {
-                if let Some(g) = frame.group_mut(kind) {
-                    g.fill(0.0);
-                }
-            }
-        }
-        let time = seg.time0 + k as f64 / FPS as f64;
-        if frame.set_position(seg.index0 + k, time.max(0.0)).is_err() {
-            return;
-        }
-        // The frame's sound is heard when its first sample leaves the delay line.
-        let sr = self.setup.sample_rate as f64;
-        let at = seg.start + k * self.setup.sample_rate as u64 / FPS as u64;
-        let (apos, awall) = self
-            .anchors
-            .iter()
-            .rev()
-            .find(|(p, _)| *p <= at)
-            .or(self.anchors.front())
-            .copied()
-            .unwrap_or((seg.start, crate::shared::wall_ns()));
-        let latency = self.shared.latency.load(Ordering::Acquire);
-        let heard_s = (at as f64 - apos as f64 + latency as f64) / sr;
-        let stamp: SystemTime =
-            UNIX_EPOCH + Duration::from_nanos(awall) + Duration::from_secs_f64(heard_s.max(0.0));
-        if let Some(o) = self.osc.as_mut() {
-            o.send_waiting(frame, stamp, None);
-            self.shared.frames_sent.fetch_add(1, Ordering::Relaxed);
-        }
+    fn stop_sends_owed_frames(&self) -> bool {
+        false
     }
 }

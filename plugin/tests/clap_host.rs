@@ -13,7 +13,7 @@ use clap_util::*;
 use common::*;
 use facecast_plugin::latency_samples;
 use facecast_protocol::osc::Profile;
-use facecast_runtime::engine::Preset;
+use facecast_engine::Preset;
 
 fn entry() -> PluginEntry {
     entry_at(&clap_bundle())

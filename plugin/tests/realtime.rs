@@ -13,7 +13,7 @@ use common::*;
 use direct::*;
 use facecast_plugin::{latency_samples, Facecast, FacecastParams, TextSettings, RING_SECONDS};
 use facecast_protocol::osc::Profile;
-use facecast_runtime::engine::Preset;
+use facecast_engine::Preset;
 use nice_assert_no_alloc::{assert_no_alloc, AllocDisabler};
 use nice_plug::prelude::*;
 
@@ -25,6 +25,7 @@ fn plugin(character: &str, port: u16) -> Facecast {
         osc_host: "127.0.0.1".into(),
         character: character.into(),
         model_path: String::new(),
+        map: String::new(),
     });
     set_param(&params, "port", port as f32);
     Facecast::with_params(params)

@@ -12,7 +12,7 @@ use std::time::Duration;
 use common::*;
 use facecast_plugin::latency_samples;
 use facecast_protocol::osc::Profile;
-use facecast_runtime::engine::Preset;
+use facecast_engine::Preset;
 use vst3::Steinberg::Vst::ProcessContext_::StatesAndFlags_::kPlaying;
 use vst3::Steinberg::Vst::{
     AudioBusBuffers, AudioBusBuffers__type0, BusDirections_, BusInfo, IAudioProcessor,

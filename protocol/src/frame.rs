@@ -6,14 +6,6 @@ use std::sync::Arc;
 use crate::error::{Error, Result};
 use crate::layout::{Group, GroupKind, Layout};
 
-/// The model clock: frames per second of every facecast stream.
-pub const FPS: f64 = 30.0;
-
-/// Stream time in seconds of frame `index` at [`FPS`].
-pub fn frame_time(index: u64) -> f64 {
-    index as f64 / FPS
-}
-
 /// One frame of motion: its index on the 30 fps model clock, its stream time in seconds, and one
 /// value per channel of its layout.
 ///
@@ -197,6 +189,7 @@ impl Frame {
 
 #[cfg(test)]
 mod tests {
+    use crate::clock::frame_time;
     use super::*;
 
     fn layout() -> Arc<Layout> {

@@ -1,6 +1,7 @@
 //! facecast-protocol: motion frames and rig layouts, the OSC profiles facecast speaks
-//! (FLAME, ARKit-52, VMC), and the recording formats (JSON, CSV). No ML and no audio here.
+//! (FLAME, ARKit-52, VMC), and the recording formats (JSON, CSV). No ML and no audio I/O here.
 //!
+//! - [`clock`]: the model clock (16 kHz audio, 30 fps motion), defined once.
 //! - [`Layout`] / [`Group`]: which channel groups a frame carries (data, serde).
 //! - [`Frame`]: one instant of motion, stored flat.
 //! - [`recording::Recording`]: header + frames, JSON and CSV, bit-exact round trips.
@@ -10,6 +11,7 @@
 #![warn(missing_docs)]
 
 pub mod arkit;
+pub mod clock;
 pub mod error;
 pub mod frame;
 pub mod layout;
@@ -20,6 +22,7 @@ pub use arkit::{
     arkit_index, arkit_pascal_name, LipChannels, ARKIT_COUNT, ARKIT_NAMES, CLOSED_LIP_GAP,
 };
 pub use error::{Error, Result};
-pub use frame::{frame_time, Frame, FPS};
+pub use clock::{frame_time, FPS, SAMPLE_RATE};
+pub use frame::Frame;
 pub use layout::{Group, GroupKind, Layout};
 pub use recording::{ModelIdentity, Recording, RecordingHeader};

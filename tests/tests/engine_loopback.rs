@@ -9,9 +9,12 @@ use std::time::Duration;
 
 use facecast_protocol::osc::{Decoder, OscConfig};
 use facecast_protocol::{GroupKind, Layout};
-use facecast_runtime::engine::stream::{self, Pacing, Source, StreamOptions};
-use facecast_runtime::engine::{Preset, Scheduler, WindowModel, WindowPlan, WindowRequest};
-use facecast_runtime::sink::{OscDestination, OscSender, Recorder};
+use facecast_engine::run::{self, run_to_end, Runner, StreamOptions};
+use facecast_engine::source::file::FileSource;
+use facecast_engine::source::ring::RingSource;
+use facecast_engine::source::Source;
+use facecast_engine::{Preset, Scheduler, WindowModel, WindowPlan, WindowRequest};
+use facecast_engine::sink::{OscDestination, OscSender, Recorder};
 
 struct EnergyJaw {
     layout: Arc<Layout>,
@@ -29,7 +32,7 @@ impl WindowModel for EnergyJaw {
         &mut self,
         req: &WindowRequest<'_>,
         out: &mut [f32],
-    ) -> facecast_runtime::Result<()> {
+    ) -> facecast_engine::Result<()> {
         std::thread::sleep(self.delay);
         let ch = self.layout.len();
         let jaw = self.layout.range(GroupKind::Arkit).unwrap().start
@@ -64,7 +67,21 @@ fn speech_like(secs: f64, rate: u32) -> Vec<f32> {
         .collect()
 }
 
-fn run_to_socket(pacing: Pacing, rate: u32, secs: f64) -> (Vec<u64>, stream::StreamStats) {
+/// How a file is fed.
+#[derive(Clone, Copy)]
+enum Pacing {
+    RealTime,
+    AsFastAsPossible,
+}
+
+fn file_source(samples: Vec<f32>, rate: u32, pacing: Pacing) -> Box<dyn Source> {
+    match pacing {
+        Pacing::RealTime => Box::new(RingSource::paced_file(samples, rate).unwrap()),
+        Pacing::AsFastAsPossible => Box::new(FileSource::new(&samples, rate).unwrap()),
+    }
+}
+
+fn run_to_socket(pacing: Pacing, rate: u32, secs: f64) -> (Vec<u64>, run::StreamStats) {
     let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
     rx.set_read_timeout(Some(Duration::from_millis(1500)))
         .unwrap();
@@ -74,10 +91,10 @@ fn run_to_socket(pacing: Pacing, rate: u32, secs: f64) -> (Vec<u64>, stream::Str
         delay: Duration::from_millis(1),
     };
     let plan = WindowPlan::from_preset(Preset::Balanced, model.frame_multiple()).unwrap();
-    let mut sched = Scheduler::new(model, plan).unwrap();
+    let sched = Scheduler::new(model, plan).unwrap();
     let dest = OscDestination::new(&format!("127.0.0.1:{port}"), OscConfig::arkit()).unwrap();
-    let mut osc = OscSender::start(vec![dest]).unwrap();
-    let mut rec = Recorder::for_layout(Layout::arkit()).unwrap();
+    let osc = OscSender::start(vec![dest]).unwrap();
+    let rec = Recorder::for_layout(Layout::arkit()).unwrap();
     let receiver = std::thread::spawn(move || {
         let mut dec = Decoder::new(OscConfig::arkit().decoder()).unwrap();
         let mut buf = [0u8; 65_536];
@@ -89,21 +106,14 @@ fn run_to_socket(pacing: Pacing, rate: u32, secs: f64) -> (Vec<u64>, stream::Str
         }
         got
     });
-    let stats = stream::run(
-        &mut sched,
-        Source::File {
-            samples: speech_like(secs, rate),
-            rate,
-            pacing,
-        },
-        Some(&mut osc),
-        Some(&mut rec),
-        &StreamOptions::default(),
-        &AtomicBool::new(false),
-    )
-    .unwrap();
-    let mut stats = stats;
-    stream::add_send_report(&mut stats, osc.finish().unwrap());
+    let mut runner = Runner::new(Some(sched), StreamOptions::default());
+    runner.set_osc(Some(osc));
+    runner.set_recorder(Some(rec));
+    let mut source = file_source(speech_like(secs, rate), rate, pacing);
+    let (mut stats, parts) =
+        run_to_end(runner, &mut source, &AtomicBool::new(false)).unwrap();
+    run::add_send_report(&mut stats, parts.osc.unwrap().finish().unwrap());
+    let rec = parts.recorder.unwrap();
     let got = receiver.join().unwrap();
     assert_eq!(rec.recording().frames().len() as u64, stats.frames);
     // Time tags rise by one frame period.
@@ -142,20 +152,10 @@ fn a_slow_model_makes_the_engine_adapt_instead_of_falling_behind() {
         delay: Duration::from_millis(200),
     };
     let plan = WindowPlan::from_preset(Preset::Balanced, 4).unwrap();
-    let mut sched = Scheduler::new(model, plan).unwrap();
-    let stats = stream::run(
-        &mut sched,
-        Source::File {
-            samples: speech_like(6.0, 16_000),
-            rate: 16_000,
-            pacing: Pacing::RealTime,
-        },
-        None,
-        None,
-        &StreamOptions::default(),
-        &AtomicBool::new(false),
-    )
-    .unwrap();
+    let sched = Scheduler::new(model, plan).unwrap();
+    let runner = Runner::new(Some(sched), StreamOptions::default());
+    let mut source = file_source(speech_like(6.0, 16_000), 16_000, Pacing::RealTime);
+    let (stats, _) = run_to_end(runner, &mut source, &AtomicBool::new(false)).unwrap();
     assert_eq!(stats.frames, 180);
     assert!(!stats.adaptations.is_empty(), "no adaptation: {stats:?}");
     assert!(stats.final_plan.unwrap().hop > plan.hop);

@@ -79,9 +79,14 @@ fn bench(name: &str, args: &[String]) -> Result<()> {
             BENCHES.join(", ")
         );
     }
+    // Each benchmark lives with the crate it measures.
+    let package = match name {
+        "rig" => "facecast-engine",
+        _ => "facecast-model",
+    };
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let status = Command::new(cargo)
-        .args(["bench", "-p", "facecast-runtime", "--bench"])
+        .args(["bench", "-p", package, "--bench"])
         .arg(name.replace('-', "_"))
         .arg("--")
         .args(args)

@@ -66,20 +66,20 @@ pub fn vst3_library() -> PathBuf {
 
 /// The first `seconds` of `assets/speech/hello.wav` (16 kHz mono) at `rate`.
 pub fn speech(rate: u32, seconds: f64) -> Vec<f32> {
-    let clip = facecast_runtime::audio::read_wav(&root().join("assets/speech/hello.wav"))
+    let clip = facecast_engine::audio::read_wav(&root().join("assets/speech/hello.wav"))
         .expect("read hello.wav");
     let mono =
-        facecast_runtime::audio::to_mono(&clip, facecast_runtime::audio::ChannelSelect::Downmix)
+        facecast_engine::audio::to_mono(&clip, facecast_engine::audio::ChannelSelect::Downmix)
             .unwrap();
     let n = ((seconds * clip.sample_rate as f64) as usize).min(mono.len());
-    facecast_runtime::audio::resample_offline(&mono[..n], clip.sample_rate, rate).unwrap()
+    facecast_engine::audio::resample_offline(&mono[..n], clip.sample_rate, rate).unwrap()
 }
 
 /// Frames the engine owes for `samples` samples at `rate`: what the resampler gives at 16 kHz,
 /// covered frame by frame up to the last sample.
 pub fn frames_for(samples: usize, rate: u32) -> u64 {
     let n16 = (samples as u64 * 16_000 + rate as u64 / 2) / rate as u64;
-    facecast_runtime::engine::plan::frames_for_samples(n16)
+    facecast_protocol::clock::frames_for_samples(n16)
 }
 
 /// An offline render sends frames much faster than real time; a loaded machine may not run the

@@ -9,7 +9,8 @@ use std::io::{BufRead, Write};
 use super::json::json_error;
 use super::{fmt_f32, fmt_f64, Recording, RecordingHeader, FORMAT_NAME};
 use crate::error::{Error, Result};
-use crate::frame::{Frame, FPS};
+use crate::clock::FPS;
+use crate::frame::Frame;
 use crate::layout::Layout;
 
 impl Recording {
@@ -102,7 +103,7 @@ impl Recording {
                 }
                 h
             }
-            None => RecordingHeader::new(layout, FPS),
+            None => RecordingHeader::new(layout, FPS as f64),
         };
         let names: Vec<String> = columns.iter().map(|s| s.to_string()).collect();
         let mut rec = Recording::new(header)?;

@@ -1,0 +1,170 @@
+//! Options shared by every command that runs the models.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use facecast_model::diffusion::Sampling;
+use facecast_model::synth::{Bundle, Holistic, SynthOptions};
+
+#[derive(Args, Debug, Clone)]
+pub struct ModelArgs {
+    /// Model bundle: its `holistic.json`, or the folder holding it (see `facecast bundle`).
+    #[arg(long, short = 'm')]
+    pub model: Option<PathBuf>,
+    /// Random seed of the diffusion noise.
+    #[arg(long, default_value_t = 10)]
+    pub seed: u64,
+    /// Classifier-free guidance scale s (uncond + s·(cond − uncond)); below 1 = more diverse.
+    /// Default: the bundle's (0.5 for 3DiFACE).
+    #[arg(long)]
+    pub guidance: Option<f64>,
+    /// Diffusion steps: `full` (all T, as the authors), `N` (respaced to N steps), `ddimN`.
+    /// Default offline: the bundle's `offline_steps` (50 for the default model), else `full`;
+    /// when streaming: the preset's count.
+    #[arg(long)]
+    pub steps: Option<String>,
+    /// DDIM eta (with `--steps ddimN`): 0 = deterministic, 1 = as noisy as DDPM.
+    #[arg(long, default_value_t = 0.0)]
+    pub eta: f64,
+    /// Speaking style (identity class). Default: the bundle's.
+    #[arg(long)]
+    pub identity: Option<usize>,
+    /// Leave the head still (no head model).
+    #[arg(long)]
+    pub no_head: bool,
+    /// Arithmetic of the audio encoder and the face model's motion projections: `f32` (exact),
+    /// or `bf16`: weights and activations rounded to bfloat16 and multiplied on Intel AMX tiles
+    /// (sums in f32), for faster streaming of large models; features within about 1 % RMS.
+    /// Needs a CPU with AMX-BF16 (Sapphire Rapids or later); elsewhere it warns and stays f32.
+    #[arg(long, value_enum, default_value_t = Precision::F32)]
+    pub precision: Precision,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Precision {
+    F32,
+    Bf16,
+}
+
+/// The default model shipped in the repository.
+pub fn default_model() -> PathBuf {
+    PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../models/default/holistic.json"
+    ))
+}
+
+impl ModelArgs {
+    /// `--model`, else the default model of this source tree (`models/default/holistic.json`).
+    pub fn bundle_path(&self) -> Result<PathBuf> {
+        if let Some(p) = &self.model {
+            if !p.is_dir() {
+                return Ok(p.clone());
+            }
+            let json = p.join("holistic.json");
+            if json.is_file() {
+                return Ok(json);
+            }
+            bail!(
+                "--model {}: a folder without holistic.json; pass a bundle's holistic.json or its folder",
+                p.display()
+            );
+        }
+        let default = default_model();
+        if default.exists() {
+            return Ok(default);
+        }
+        bail!(
+            "no model given and no default model at {}: pass --model path/to/holistic.json",
+            default.display()
+        )
+    }
+
+    /// The diffusion steps: `--steps`, else `preset_steps` (streaming), else the bundle's
+    /// `offline_steps`, else `full`.
+    fn sampling(&self, bundle: &Bundle, preset_steps: Option<&str>) -> Result<Sampling> {
+        Ok(match (&self.steps, preset_steps) {
+            (Some(s), _) => Sampling::parse(s, self.eta).context("--steps")?,
+            (None, Some(s)) => Sampling::parse(s, self.eta)?,
+            (None, None) => bundle.offline_sampling(self.eta)?,
+        })
+    }
+
+    /// Loads the model, with the steps of [`Self::sampling`].
+    pub fn load(&self, preset_steps: Option<&str>) -> Result<Holistic> {
+        let path = self.bundle_path()?;
+        let bundle = Bundle::read(&path)?;
+        let opts = SynthOptions {
+            sampling: self.sampling(&bundle, preset_steps)?,
+            guidance: self.guidance.unwrap_or(bundle.guidance),
+            seed: self.seed,
+            identity: self.identity.unwrap_or(bundle.identity),
+            head: !self.no_head,
+        };
+        let mut synth =
+            Holistic::load(&path, opts).with_context(|| format!("loading {}", path.display()))?;
+        if self.precision == Precision::Bf16 && !synth.use_bf16() {
+            eprintln!(
+                "warning: --precision bf16 needs AMX-BF16, which this CPU or OS does not offer; \
+                 the models run in f32"
+            );
+        }
+        Ok(synth)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        m: ModelArgs,
+    }
+
+    #[test]
+    fn steps_come_from_the_flag_then_the_preset_then_the_bundle() {
+        let text = r#"{"format": "facecast-holistic", "version": 1, "face": "f.json",
+            "audio_encoder": "w.json", "face_layout": {"groups": [{"kind": "jaw"}]}}"#;
+        let mut bundle: Bundle = serde_json::from_str(text).unwrap();
+        let args = |a: &[&str]| Cli::parse_from([&["t"], a].concat()).m;
+        let respaced = |s: &str| Sampling::Respaced {
+            steps: facecast_model::diffusion::StepSubset::Spec(s.into()),
+        };
+        let none = args(&[]);
+        assert_eq!(none.sampling(&bundle, None).unwrap(), Sampling::Full);
+        assert_eq!(none.sampling(&bundle, Some("10")).unwrap(), respaced("10"));
+        bundle.offline_steps = Some("50".into());
+        assert_eq!(none.sampling(&bundle, None).unwrap(), respaced("50"));
+        assert_eq!(none.sampling(&bundle, Some("10")).unwrap(), respaced("10"));
+        let flag = args(&["--steps", "full"]);
+        assert_eq!(flag.sampling(&bundle, None).unwrap(), Sampling::Full);
+        assert_eq!(flag.sampling(&bundle, Some("10")).unwrap(), Sampling::Full);
+        let e = args(&["--steps", "fast"])
+            .sampling(&bundle, None)
+            .unwrap_err();
+        assert!(format!("{e:#}").starts_with("--steps: "), "{e:#}");
+    }
+
+    #[test]
+    fn a_model_folder_means_its_holistic_json() {
+        let path = |arg: &std::path::Path| {
+            Cli::parse_from(["t", "--model", arg.to_str().unwrap()])
+                .m
+                .bundle_path()
+        };
+        let dir = std::env::temp_dir().join(format!("facecast-model-arg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let e = path(&dir).unwrap_err().to_string();
+        assert!(e.contains("without holistic.json"), "{e}");
+        std::fs::write(dir.join("holistic.json"), "{}").unwrap();
+        assert_eq!(path(&dir).unwrap(), dir.join("holistic.json"));
+        // A file is taken as given (read and checked when loaded).
+        let other = dir.join("other.json");
+        assert_eq!(path(&other).unwrap(), other);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

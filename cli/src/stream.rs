@@ -1,0 +1,341 @@
+//! `facecast stream` (a file through the streaming engine), `facecast live` (a capture device) and
+//! `facecast devices`.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use facecast_protocol::osc::{OscConfig, Profile};
+use facecast_engine::audio::live::{self, LiveOptions};
+use facecast_engine::audio::{read_wav, to_mono, ChannelSelect};
+use facecast_engine::run::{self, add_send_report, Fixed, Runner, StreamOptions, StreamStats};
+use facecast_engine::sink::{OscDestination, OscSender, Recorder};
+use facecast_engine::source::file::FileSource;
+use facecast_engine::source::ring::RingSource;
+use facecast_engine::source::Source;
+use facecast_engine::{Preset, Scheduler, WindowModel, WindowPlan, CROSSFADE_FRAMES};
+use facecast_model::synth::streaming::{FeatureOptions, StreamingSynth};
+
+use crate::model_args::ModelArgs;
+
+#[derive(Args, Debug, Clone)]
+pub struct OutputArgs {
+    /// OSC destination `[PROFILE@]HOST:PORT`, e.g. `127.0.0.1:9000`, `vmc@127.0.0.1:39539`.
+    /// Repeat for several receivers. PROFILE defaults to --profile.
+    #[arg(long = "to", value_name = "DEST")]
+    pub to: Vec<String>,
+    /// OSC profile for destinations that do not name one: flame, arkit or vmc.
+    #[arg(long, default_value = "arkit")]
+    pub profile: String,
+    /// Character name in the OSC namespace (`/facecast/<character>/...`).
+    #[arg(long, default_value = "default")]
+    pub character: String,
+    /// Also record every frame (`.json` recording or `.csv`).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Write the run's statistics (latency, real-time factor, adaptations) as JSON at exit.
+    #[arg(long)]
+    pub stats: Option<PathBuf>,
+    /// Window preset: quality, balanced or low-latency.
+    #[arg(long, default_value = "balanced")]
+    pub preset: String,
+    /// Override the preset: context frames C (already sent, in-painted).
+    #[arg(long)]
+    pub context: Option<usize>,
+    /// Override the preset: new frames per window H.
+    #[arg(long)]
+    pub hop: Option<usize>,
+    /// Override the preset: lookahead frames L (generated, thrown away).
+    #[arg(long)]
+    pub lookahead: Option<usize>,
+    /// Audio before each window that the Wav2Vec2 transformer sees, frames (30 fps): more
+    /// context gives features closer to an offline render's, at more compute per window.
+    #[arg(long, default_value_t = FeatureOptions::default().encoder_context)]
+    pub encoder_context: usize,
+    /// Never reduce steps or lengthen hops when falling behind real time.
+    #[arg(long)]
+    pub no_adapt: bool,
+    /// Cross-fade each window's first N new frames from the previous window's prediction of
+    /// them (at most the lookahead): more gives smoother seams and fewer lip closures.
+    #[arg(long, default_value_t = CROSSFADE_FRAMES)]
+    pub crossfade_frames: usize,
+    /// Send each window's first new frames as generated (as --crossfade-frames 0).
+    #[arg(long)]
+    pub no_crossfade: bool,
+    /// No status line.
+    #[arg(long, short)]
+    pub quiet: bool,
+    #[command(flatten)]
+    pub rig: crate::retarget::RigArgs,
+}
+
+#[derive(Args, Debug)]
+pub struct StreamArgs {
+    /// Speech (WAV).
+    pub audio: PathBuf,
+    /// Feed the file as fast as possible instead of at its real-time pace.
+    #[arg(long)]
+    pub fast: bool,
+    #[arg(long, default_value = "mix")]
+    pub channel: String,
+    #[command(flatten)]
+    pub out: OutputArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
+}
+
+#[derive(Args, Debug)]
+pub struct LiveArgs {
+    /// Audio host: alsa or jack (default: the system's default host).
+    #[arg(long)]
+    pub host: Option<String>,
+    /// Input device (id substring or exact name; see `facecast devices`).
+    #[arg(long)]
+    pub device: Option<String>,
+    /// Input channel: `mix` or a channel number from 0.
+    #[arg(long, default_value = "mix")]
+    pub channel: String,
+    /// Sample rate to request from the device.
+    #[arg(long)]
+    pub rate: Option<u32>,
+    /// Callback size in frames to request from the device.
+    #[arg(long)]
+    pub buffer: Option<u32>,
+    /// Stop after this many seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    #[command(flatten)]
+    pub out: OutputArgs,
+    #[command(flatten)]
+    pub model: ModelArgs,
+}
+
+fn parse_profile(s: &str) -> Result<Profile> {
+    match s.to_ascii_lowercase().as_str() {
+        "flame" => Ok(Profile::Flame),
+        "arkit" => Ok(Profile::Arkit),
+        "vmc" => Ok(Profile::Vmc),
+        _ => bail!("profile `{s}`: expected flame, arkit or vmc"),
+    }
+}
+
+fn destinations(o: &OutputArgs) -> Result<Vec<OscDestination>> {
+    let default = parse_profile(&o.profile)?;
+    let names = o.rig.name_table()?;
+    o.to.iter()
+        .map(|d| {
+            let (profile, addr) = match d.split_once('@') {
+                Some((p, a)) => (parse_profile(p)?, a),
+                None => (default, d.as_str()),
+            };
+            let mut cfg = OscConfig::new(profile).with_character(&o.character);
+            if let Some(t) = names {
+                let shape_names = facecast_protocol::osc::ShapeNames {
+                    case: facecast_protocol::osc::NameCase::Camel,
+                    overrides: t.overrides(),
+                };
+                match &mut cfg.profile {
+                    facecast_protocol::osc::ProfileOptions::Vmc(v) => v.names = shape_names,
+                    facecast_protocol::osc::ProfileOptions::Arkit(a) => a.names = shape_names,
+                    facecast_protocol::osc::ProfileOptions::Flame(_) => {}
+                }
+            }
+            Ok(OscDestination::new(addr, cfg)?)
+        })
+        .collect()
+}
+
+fn plan(o: &OutputArgs, multiple: usize) -> Result<WindowPlan> {
+    let preset: Preset = o.preset.parse()?;
+    let (c, h, l) = preset.frames();
+    Ok(WindowPlan::new(
+        o.context.unwrap_or(c),
+        o.hop.unwrap_or(h),
+        o.lookahead.unwrap_or(l),
+        multiple,
+    )?)
+}
+
+fn ctrl_c() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    // Without a handler Ctrl-C would kill the process and lose the recording and the stats.
+    let _ = ctrlc::set_handler(move || s.store(true, Ordering::Release));
+    stop
+}
+
+fn run_engine<S: Source>(
+    source: &mut S,
+    o: &OutputArgs,
+    m: &ModelArgs,
+    stop: &AtomicBool,
+) -> Result<StreamStats> {
+    let preset: Preset = o.preset.parse()?;
+    let synth = m.load(Some(&preset.steps().to_string()))?;
+    let model = StreamingSynth::new(
+        synth,
+        FeatureOptions {
+            encoder_context: o.encoder_context,
+            ..FeatureOptions::default()
+        },
+    )?;
+    let plan = plan(o, model.frame_multiple())?;
+    let mut sched = Scheduler::new(model, plan)?;
+    sched.set_crossfade(if o.no_crossfade {
+        0
+    } else {
+        o.crossfade_frames
+    });
+    // The scheduler may lengthen the context to the models' shortest window.
+    let plan = sched.plan();
+    let opts = StreamOptions {
+        adapt: !o.no_adapt,
+        status_line: !o.quiet,
+        ..StreamOptions::default()
+    };
+    let mut runner = Runner::new(Some(sched), opts);
+    // Rig adapters between the models and the sinks (none unless asked for).
+    runner.set_rig(o.rig.config(Some(&m.bundle_path()?), m.seed)?)?;
+    let layout = runner
+        .output_layout()
+        .context("the scheduler has a layout")?;
+    let dests = destinations(o)?;
+    if !dests.is_empty() {
+        runner.set_osc(Some(OscSender::start(dests)?));
+    }
+    if o.record.is_some() {
+        runner.set_recorder(Some(Recorder::for_layout((*layout).clone())?));
+    }
+    if !o.quiet {
+        eprintln!(
+            "window {} frames (context {}, hop {}, lookahead {}); buffering {:.0} ms",
+            plan.window(),
+            plan.context,
+            plan.hop,
+            plan.lookahead,
+            plan.buffering_s() * 1e3
+        );
+    }
+    // Whatever happens, keep what was produced: the recording and the stats are written even
+    // when the stream stops with an error.
+    let result = run::run(&mut runner, source, stop, &mut Fixed);
+    let (mut stats, parts) = runner.finish(&*source);
+    if let Err(e) = result.and(parts.error.map_or(Ok(()), Err)) {
+        stats.stopped_by = Some(format!("error: {e}"));
+    }
+    if let Some(o) = parts.osc {
+        add_send_report(&mut stats, o.finish()?);
+    }
+    if let (Some(mut r), Some(p)) = (parts.recorder, &o.record) {
+        r.save(p)
+            .with_context(|| format!("writing {}", p.display()))?;
+        eprintln!(
+            "recorded {} frames to {}",
+            r.recording().frames().len(),
+            p.display()
+        );
+    }
+    if let Some(p) = &o.stats {
+        let mut v = serde_json::to_value(&stats)?;
+        if let Some(chain) = parts.rig.as_ref().filter(|c| !c.is_identity()) {
+            v["rig"] = serde_json::to_value(chain.stats())?;
+        }
+        std::fs::write(p, serde_json::to_string_pretty(&v)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    if !o.quiet {
+        eprintln!(
+            "{} frames, {:.1} s of audio, real-time factor {:.3}, latency p50/p95/max {} ms{}",
+            stats.frames,
+            stats.audio_s,
+            stats.real_time_factor,
+            match (
+                stats.latency_ms_p50,
+                stats.latency_ms_p95,
+                stats.latency_ms_max
+            ) {
+                (Some(a), Some(b), Some(c)) => format!("{a:.0}/{b:.0}/{c:.0}"),
+                _ => "–".into(),
+            },
+            if stats.adaptations.is_empty() {
+                String::new()
+            } else {
+                format!(", {} adaptations", stats.adaptations.len())
+            }
+        );
+    }
+    if let Some(why) = &stats.stopped_by {
+        if why.starts_with("error") {
+            bail!("stream stopped: {why}");
+        }
+        eprintln!("stopped: {why}");
+    }
+    Ok(stats)
+}
+
+pub fn run_stream(a: StreamArgs) -> Result<()> {
+    let clip = read_wav(&a.audio)?;
+    let mono = to_mono(&clip, a.channel.parse::<ChannelSelect>()?)?;
+    let mut source: Box<dyn Source> = if a.fast {
+        Box::new(FileSource::new(&mono, clip.sample_rate)?)
+    } else {
+        Box::new(RingSource::paced_file(mono, clip.sample_rate)?)
+    };
+    run_engine(&mut source, &a.out, &a.model, &ctrl_c())?;
+    Ok(())
+}
+
+pub fn run_live(a: LiveArgs) -> Result<()> {
+    let input = live::open(&LiveOptions {
+        host: a.host.clone(),
+        device: a.device.clone(),
+        channels: a.channel.parse()?,
+        sample_rate: a.rate,
+        buffer_frames: a.buffer,
+        ring_seconds: 4.0,
+    })?;
+    if !a.out.quiet {
+        eprintln!(
+            "capturing {} at {} Hz, {} channel(s)",
+            input.device, input.sample_rate, input.device_channels
+        );
+    }
+    let stop = ctrl_c();
+    if let Some(d) = a.duration {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration must be a positive number of seconds");
+        }
+        let s = stop.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_secs_f64(d));
+            s.store(true, Ordering::Release);
+        });
+    }
+    let mut source = RingSource::device(input)?;
+    run_engine(&mut source, &a.out, &a.model, &stop)?;
+    Ok(())
+}
+
+pub fn run_devices() -> Result<()> {
+    let devices = live::list_input_devices();
+    if devices.is_empty() {
+        println!("no input devices found (is a sound card, PipeWire/PulseAudio or a JACK server running?)");
+    }
+    for d in devices {
+        println!(
+            "{}{:<6} {:<28} {}{}",
+            if d.is_default { "* " } else { "  " },
+            d.host,
+            d.id,
+            d.name,
+            match (d.default_rate, d.default_channels) {
+                (Some(r), Some(c)) => format!("  ({r} Hz, {c} ch)"),
+                _ => String::new(),
+            }
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,588 @@
+//! The run loop: the one loop every front door drives (`facecast stream`, `facecast live` and
+//! the plugin's engine thread). A [`Source`] delivers model-rate audio and transport events; the
+//! [`Runner`] feeds the chunk scheduler, keeps up with real time by one policy ([`catch_up`]),
+//! places every committed frame on the receiver's timeline, runs the rig adapters and hands the
+//! frames to the sinks.
+//!
+//! The loop is driven by [`run`]; a [`Controller`] lets the front door change settings between
+//! two events (the plugin's parameters) and decide what a model error means.
+
+mod catch_up;
+mod stats;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use facecast_protocol::{Frame, GroupKind, Layout};
+
+pub use catch_up::CatchUp;
+pub use stats::{add_send_report, rss_kb, Adaptation, StreamStats};
+
+use crate::rig::{AdapterChain, RigConfig};
+use crate::scheduler::{Committed, Scheduler, WindowModel};
+use crate::sink::{OscSender, Recorder};
+use crate::source::{Arrival, Event, Segment, Source};
+use crate::{Error, Result};
+
+/// How a run behaves.
+#[derive(Debug, Clone)]
+pub struct StreamOptions {
+    /// Adapt (fewer steps, then longer hops) when the engine falls behind real time.
+    pub adapt: bool,
+    /// Longest hop adaptation may reach, in frames.
+    pub max_hop: usize,
+    /// In real time, the engine may trail the input by this much (seconds) before it skips the
+    /// audio waiting and starts afresh.
+    pub max_backlog_s: f64,
+    /// Print a one-line status to stderr twice a second.
+    pub status_line: bool,
+    /// Wait while the OSC sender's queue is full instead of dropping frames (a caller that
+    /// must lose none and may wait, as the plugin's engine thread in an offline render).
+    pub wait_for_sender: bool,
+}
+
+impl Default for StreamOptions {
+    fn default() -> Self {
+        Self {
+            adapt: true,
+            max_hop: 32,
+            max_backlog_s: 4.0,
+            status_line: false,
+            wait_for_sender: false,
+        }
+    }
+}
+
+/// What the front door does to the model's motion before the rig adapters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Shaping {
+    /// Gain on every value (expressiveness); 1 leaves the motion as generated.
+    pub gain: f32,
+    /// Head motion on; off holds the head still (global and neck pose at zero).
+    pub head: bool,
+}
+
+impl Default for Shaping {
+    fn default() -> Self {
+        Self {
+            gain: 1.0,
+            head: true,
+        }
+    }
+}
+
+impl Shaping {
+    fn apply(&self, frame: &mut Frame) {
+        if self.gain != 1.0 {
+            frame.values_mut().iter_mut().for_each(|v| *v *= self.gain);
+        }
+        if !self.head {
+            for kind in [GroupKind::Global, GroupKind::Neck] {
+                if let Some(g) = frame.group_mut(kind) {
+                    g.fill(0.0);
+                }
+            }
+        }
+    }
+}
+
+/// Whether the loop goes on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    /// Go on.
+    Continue,
+    /// The input is over (or failed): the loop ends.
+    Done,
+}
+
+/// The front door's say in the loop, for a model `M` and a source `S`.
+pub trait Controller<M: WindowModel, S: Source> {
+    /// Called before every event: apply settings that changed (model, plan, sinks, shaping).
+    fn refresh(&mut self, _runner: &mut Runner<M>, _source: &mut S) {}
+
+    /// A model or sink error while handling an event. `Err` ends the run with it (the default);
+    /// `Ok` goes on (the running segment was already ended without its owed frames).
+    fn failed(&mut self, _runner: &mut Runner<M>, error: Error) -> Result<()> {
+        Err(error)
+    }
+
+    /// When the stop flag is set: send the frames still owed for the audio received (the
+    /// default, as Ctrl-C on the command line), or drop them (a plugin being unloaded).
+    fn stop_sends_owed_frames(&self) -> bool {
+        true
+    }
+}
+
+/// A controller that changes nothing and stops at the first error (the command line's).
+pub struct Fixed;
+
+impl<M: WindowModel, S: Source> Controller<M, S> for Fixed {}
+
+/// Everything a committed frame passes through on its way out.
+struct Outputs {
+    shaping: Shaping,
+    rig: Option<AdapterChain>,
+    /// Rebuilds the rig chain for each new segment after the first (its state is per stream).
+    rig_config: Option<RigConfig>,
+    osc: Option<OscSender>,
+    recorder: Option<Recorder>,
+    wait_for_sender: bool,
+    lags: Vec<f64>,
+    window_of_last: u64,
+    windows: u64,
+    frames: u64,
+    /// The first rig or recorder error; later frames still go out.
+    error: Option<Error>,
+}
+
+impl Outputs {
+    fn deliver(&mut self, c: Committed, seg: &Segment, source: &dyn Source) {
+        if let Some(ready) = c.audio_ready {
+            self.lags.push(ready.elapsed().as_secs_f64());
+        }
+        let new_chunk = c.window_index != self.window_of_last;
+        if new_chunk {
+            self.window_of_last = c.window_index;
+            self.windows += 1;
+        }
+        let mut frame = c.frame;
+        self.shaping.apply(&mut frame);
+        let placed = source.place(seg, frame.index());
+        if frame.set_position(placed.index, placed.time).is_err() {
+            return;
+        }
+        if let Some(rig) = self.rig.as_mut() {
+            frame = match rig.apply(frame) {
+                Ok(f) => f,
+                Err(e) => {
+                    self.error.get_or_insert(e);
+                    return;
+                }
+            };
+        }
+        if let Some(r) = self.recorder.as_mut() {
+            if new_chunk {
+                r.mark_chunk_start(frame.index());
+            }
+            if let Err(e) = r.push(frame.clone()) {
+                self.error.get_or_insert(e);
+            }
+        }
+        if let Some(o) = self.osc.as_mut() {
+            if self.wait_for_sender {
+                o.send_waiting(frame, placed.stamp, c.audio_ready);
+            } else {
+                o.send(frame, placed.stamp, c.audio_ready);
+            }
+        }
+        self.frames += 1;
+    }
+}
+
+/// The running segment: where it lies, and the model-rate samples since the restart at which
+/// it began.
+#[derive(Debug, Clone, Copy)]
+struct Running {
+    segment: Segment,
+    fed_at_start: u64,
+}
+
+/// The loop's state: the scheduler (absent while no model is loaded), the outputs, the
+/// catch-up policy and the figures of the run.
+pub struct Runner<M: WindowModel> {
+    scheduler: Option<Scheduler<M>>,
+    out: Outputs,
+    opts: StreamOptions,
+    catch_up: CatchUp,
+    active: bool,
+    running: Option<Running>,
+    /// Model-rate samples since the last restart.
+    fed: u64,
+    buf: Vec<f32>,
+    t_start: Instant,
+    compute: Duration,
+    stats: StreamStats,
+    max_context_deviation: f32,
+    next_rss_s: f64,
+    last_status: Instant,
+}
+
+impl<M: WindowModel> Runner<M> {
+    /// A runner for `scheduler` (or none yet), with no sinks and no rig adapters.
+    pub fn new(scheduler: Option<Scheduler<M>>, opts: StreamOptions) -> Self {
+        Self {
+            scheduler,
+            out: Outputs {
+                shaping: Shaping::default(),
+                rig: None,
+                rig_config: None,
+                osc: None,
+                recorder: None,
+                wait_for_sender: opts.wait_for_sender,
+                lags: Vec::new(),
+                window_of_last: u64::MAX,
+                windows: 0,
+                frames: 0,
+                error: None,
+            },
+            catch_up: CatchUp::new(&opts),
+            opts,
+            active: true,
+            running: None,
+            fed: 0,
+            buf: Vec::new(),
+            t_start: Instant::now(),
+            compute: Duration::ZERO,
+            stats: StreamStats::default(),
+            max_context_deviation: 0.0,
+            next_rss_s: 0.0,
+            last_status: Instant::now(),
+        }
+    }
+
+    /// The scheduler, if a model is loaded.
+    pub fn scheduler(&self) -> Option<&Scheduler<M>> {
+        self.scheduler.as_ref()
+    }
+
+    /// The scheduler, mutably.
+    pub fn scheduler_mut(&mut self) -> Option<&mut Scheduler<M>> {
+        self.scheduler.as_mut()
+    }
+
+    /// Replaces the scheduler (a new model or none); the running segment ends without its owed
+    /// frames, and the rig chain is rebuilt for the new layout.
+    pub fn set_scheduler(&mut self, scheduler: Option<Scheduler<M>>) -> Result<()> {
+        self.drop_segment();
+        self.scheduler = scheduler;
+        self.rebuild_rig()
+    }
+
+    /// Frames of the model's layout go through the rig adapters `cfg` (rebuilt, with fresh
+    /// state, at every new segment). Errors say which option does not fit the model's layout.
+    pub fn set_rig(&mut self, cfg: RigConfig) -> Result<()> {
+        self.out.rig_config = Some(cfg);
+        self.rebuild_rig()
+    }
+
+    fn rebuild_rig(&mut self) -> Result<()> {
+        self.out.rig = None;
+        let (Some(cfg), Some(s)) = (&self.out.rig_config, &self.scheduler) else {
+            return Ok(());
+        };
+        if !cfg.is_empty() {
+            self.out.rig = Some(AdapterChain::new(s.layout().clone(), cfg.clone())?);
+        }
+        Ok(())
+    }
+
+    /// The rig chain of the running (or last) segment, if any adapter is on.
+    pub fn rig(&self) -> Option<&AdapterChain> {
+        self.out.rig.as_ref()
+    }
+
+    /// The layout the sinks receive: the rig chain's output, else the model's.
+    pub fn output_layout(&self) -> Option<Arc<Layout>> {
+        match (&self.out.rig, &self.scheduler) {
+            (Some(r), _) => Some(r.output_layout().clone()),
+            (None, Some(s)) => Some(s.layout().clone()),
+            (None, None) => None,
+        }
+    }
+
+    /// Sets the shaping of the motion (from the next frame on).
+    pub fn set_shaping(&mut self, shaping: Shaping) {
+        self.out.shaping = shaping;
+    }
+
+    /// Replaces the OSC sender; returns the old one (which still sends what it has queued).
+    pub fn set_osc(&mut self, osc: Option<OscSender>) -> Option<OscSender> {
+        std::mem::replace(&mut self.out.osc, osc)
+    }
+
+    /// Replaces the recorder; returns the old one.
+    pub fn set_recorder(&mut self, recorder: Option<Recorder>) -> Option<Recorder> {
+        std::mem::replace(&mut self.out.recorder, recorder)
+    }
+
+    /// Whether frames are wanted now (the plugin: enabled, and playing when asked to send only
+    /// while playing). Turning it off ends the running segment, sending its owed frames.
+    pub fn set_active(&mut self, active: bool) {
+        self.active = active;
+    }
+
+    /// Longest hop adaptation may reach from now on.
+    pub fn set_max_hop(&mut self, frames: usize) {
+        self.catch_up.max_hop = frames;
+    }
+
+    /// Frames handed to the sinks so far.
+    pub fn frames(&self) -> u64 {
+        self.out.frames
+    }
+
+    /// What the engine did to keep up so far.
+    pub fn adaptations(&self) -> &[Adaptation] {
+        &self.stats.adaptations
+    }
+
+    /// Whether a segment is running (frames are being produced).
+    pub fn is_running(&self) -> bool {
+        self.running.is_some()
+    }
+
+    /// Handles one event of `source`.
+    pub fn handle(&mut self, event: Event, source: &mut dyn Source) -> Result<Flow> {
+        match event {
+            Event::Audio { arrival } => {
+                let x = std::mem::take(&mut self.buf);
+                let r = self.audio(&x, arrival, source);
+                self.buf = x;
+                self.buf.clear();
+                r?;
+            }
+            Event::Skipped(n) => {
+                self.drop_segment();
+                self.fed += n;
+            }
+            Event::Restart => {
+                // A jump: nothing from before it may be sent after it.
+                self.drop_segment();
+                self.fed = 0;
+            }
+            Event::End => self.end_segment(source)?,
+            Event::Idle => {}
+            Event::Finished => {
+                self.finish_input(source)?;
+                return Ok(Flow::Done);
+            }
+            Event::Failed(why) => {
+                self.stats.stopped_by = Some(why);
+                self.finish_input(source)?;
+                return Ok(Flow::Done);
+            }
+        }
+        Ok(Flow::Continue)
+    }
+
+    /// The last audio the source holds, then the frames still owed.
+    fn finish_input(&mut self, source: &mut dyn Source) -> Result<()> {
+        let mut tail = std::mem::take(&mut self.buf);
+        tail.clear();
+        let r = source
+            .close(&mut tail)
+            .and_then(|_| self.audio(&tail, None, source))
+            .and_then(|_| self.end_segment(source));
+        tail.clear();
+        self.buf = tail;
+        r
+    }
+
+    fn audio(&mut self, x: &[f32], arrival: Option<Arrival>, source: &dyn Source) -> Result<()> {
+        if x.is_empty() {
+            return Ok(());
+        }
+        let want = self.active && self.scheduler.is_some();
+        match (self.running.is_some(), want) {
+            (true, false) => self.end_segment(source)?,
+            (false, true) => self.start_segment(source)?,
+            _ => {}
+        }
+        self.fed += x.len() as u64;
+        let (Some(run), Some(s)) = (self.running, self.scheduler.as_mut()) else {
+            return Ok(());
+        };
+        if let Some(a) = arrival {
+            s.note_arrival(a.through.saturating_sub(run.fed_at_start), a.at);
+        }
+        let before = self.out.lags.len();
+        let t = Instant::now();
+        let out = &mut self.out;
+        let r = s.push_audio(x, &mut |c| out.deliver(c, &run.segment, source));
+        self.compute += t.elapsed();
+        if let Err(e) = r {
+            self.drop_segment();
+            return Err(e);
+        }
+        let at_frame = self.out.frames;
+        if source.real_time() {
+            let lags = &self.out.lags[before..];
+            if let Some(a) = self.catch_up.after_audio(lags, s, at_frame)? {
+                self.stats.adaptations.push(a);
+            }
+        }
+        let audio_s = source.stats().audio_s;
+        if audio_s >= self.next_rss_s {
+            self.next_rss_s += 60.0;
+            if let Some(kb) = rss_kb() {
+                self.stats.rss_kb.push((audio_s, kb));
+            }
+        }
+        if self.opts.status_line && self.last_status.elapsed() > Duration::from_millis(500) {
+            self.last_status = Instant::now();
+            stats::print_status(
+                self.out.frames,
+                self.t_start,
+                self.compute,
+                &source.stats(),
+                &self.out.lags,
+            );
+        }
+        Ok(())
+    }
+
+    fn start_segment(&mut self, source: &dyn Source) -> Result<()> {
+        if let Some(s) = self.scheduler.as_mut() {
+            // A scheduler that has seen audio starts again at frame 0.
+            if s.samples() > 0 || s.emitted() > 0 {
+                self.max_context_deviation =
+                    self.max_context_deviation.max(s.max_context_deviation());
+                s.reset();
+                self.rebuild_rig()?;
+            }
+        }
+        self.running = Some(Running {
+            segment: source.segment(self.fed),
+            fed_at_start: self.fed,
+        });
+        Ok(())
+    }
+
+    /// Ends the running segment, sending the frames still owed for audio already given
+    /// (transport stop, disable, end of input).
+    fn end_segment(&mut self, source: &dyn Source) -> Result<()> {
+        let Some(run) = self.running.take() else {
+            return Ok(());
+        };
+        let Some(s) = self.scheduler.as_mut() else {
+            return Ok(());
+        };
+        let t = Instant::now();
+        let out = &mut self.out;
+        let r = s.flush(&mut |c| out.deliver(c, &run.segment, source));
+        self.compute += t.elapsed();
+        r
+    }
+
+    /// Ends the running segment without its owed frames (a jump made them stale).
+    fn drop_segment(&mut self) {
+        self.running = None;
+    }
+
+    /// Ends the running segment without its owed frames: the next audio starts a new stream
+    /// (e.g. a new window geometry).
+    pub fn interrupt(&mut self) {
+        self.drop_segment();
+    }
+
+    /// Real time only: when the input has run ahead by more than the policy allows, make the
+    /// model cheaper and skip the audio waiting.
+    fn keep_up(&mut self, source: &mut dyn Source) {
+        let at_frame = self.out.frames;
+        let behind = source.backlog_s();
+        if let Some(a) = self
+            .catch_up
+            .on_backlog(behind, source, self.scheduler.as_mut(), at_frame)
+        {
+            self.stats.adaptations.push(a);
+        }
+    }
+
+    /// The run's figures, the sinks and the first rig or recorder error.
+    pub fn finish(mut self, source: &dyn Source) -> (StreamStats, Parts<M>) {
+        if self.opts.status_line {
+            eprintln!();
+        }
+        let input = source.stats();
+        let mut stats = std::mem::take(&mut self.stats);
+        stats.wall_s = self.t_start.elapsed().as_secs_f64();
+        stats.compute_s = self.compute.as_secs_f64();
+        stats.audio_s = input.audio_s;
+        stats.real_time_factor = if input.audio_s > 0.0 {
+            stats.compute_s / input.audio_s
+        } else {
+            0.0
+        };
+        stats.frames = self.out.frames;
+        stats.windows = self.out.windows;
+        stats.dropped_audio_samples = input.dropped;
+        stats.repaired_samples = input.repaired;
+        stats.clipped_samples = input.clipped;
+        stats.skipped_audio_samples = self.catch_up.skipped;
+        if let Some(s) = &self.scheduler {
+            stats.final_plan = Some(s.plan());
+            stats.max_context_deviation = self.max_context_deviation.max(s.max_context_deviation());
+        }
+        let parts = Parts {
+            scheduler: self.scheduler,
+            rig: self.out.rig,
+            osc: self.out.osc,
+            recorder: self.out.recorder,
+            error: self.out.error,
+        };
+        (stats, parts)
+    }
+}
+
+/// What a finished run hands back.
+pub struct Parts<M: WindowModel> {
+    /// The scheduler (and its model).
+    pub scheduler: Option<Scheduler<M>>,
+    /// The last segment's rig chain (its figures).
+    pub rig: Option<AdapterChain>,
+    /// The OSC sender, still holding what it has queued ([`OscSender::finish`] sends it).
+    pub osc: Option<OscSender>,
+    /// The recorder, with every frame sent.
+    pub recorder: Option<Recorder>,
+    /// The first rig or recorder error; the frames after it were still sent.
+    pub error: Option<Error>,
+}
+
+/// Runs `source` through `runner` until the input ends, `stop` is set, or the controller
+/// gives up on an error. Frames owed for audio already received are sent before it returns.
+pub fn run<M: WindowModel, S: Source>(
+    runner: &mut Runner<M>,
+    source: &mut S,
+    stop: &AtomicBool,
+    controller: &mut dyn Controller<M, S>,
+) -> Result<()> {
+    loop {
+        controller.refresh(runner, source);
+        if stop.load(Ordering::Acquire) {
+            runner.stats.stopped_by = Some("stopped by the user".into());
+            if !controller.stop_sends_owed_frames() {
+                runner.drop_segment();
+                return Ok(());
+            }
+            return runner.finish_input(source);
+        }
+        if source.real_time() {
+            runner.keep_up(source);
+        }
+        let result = source
+            .next(&mut runner.buf)
+            .and_then(|event| runner.handle(event, source));
+        match result {
+            Ok(Flow::Continue) => {}
+            Ok(Flow::Done) => return Ok(()),
+            Err(e) => controller.failed(runner, e)?,
+        }
+    }
+}
+
+/// [`run`] with a [`Fixed`] controller, then [`Runner::finish`]: the whole of a run that
+/// changes no setting on the way (a file, a device). Errors if the loop stopped with one, or a
+/// rig adapter or the recorder failed on a frame.
+pub fn run_to_end<M: WindowModel, S: Source>(
+    mut runner: Runner<M>,
+    source: &mut S,
+    stop: &AtomicBool,
+) -> Result<(StreamStats, Parts<M>)> {
+    run(&mut runner, source, stop, &mut Fixed)?;
+    let (stats, mut parts) = runner.finish(source);
+    if let Some(e) = parts.error.take() {
+        return Err(e);
+    }
+    Ok((stats, parts))
+}

@@ -1,0 +1,98 @@
+//! What a run reports: latency, real-time factor, adaptations, input repairs, memory.
+
+use std::io::Write as _;
+use std::time::{Duration, Instant};
+
+use crate::plan::WindowPlan;
+use crate::sink::SendReport;
+use crate::source::InputStats;
+
+/// Something the engine did to keep up.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Adaptation {
+    /// Frames committed when it happened.
+    pub at_frame: u64,
+    pub action: String,
+}
+
+/// Everything the user (and the benchmarks) want to know about a run.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct StreamStats {
+    pub audio_s: f64,
+    pub wall_s: f64,
+    /// Seconds the worker spent in the models.
+    pub compute_s: f64,
+    /// compute_s / audio_s.
+    pub real_time_factor: f64,
+    pub frames: u64,
+    pub windows: u64,
+    pub latency_ms_p50: Option<f64>,
+    pub latency_ms_p95: Option<f64>,
+    pub latency_ms_max: Option<f64>,
+    pub adaptations: Vec<Adaptation>,
+    pub final_plan: Option<WindowPlan>,
+    /// Input samples the ring had no room for (replaced by silence to keep time).
+    pub dropped_audio_samples: u64,
+    /// Model-rate samples skipped because the engine fell too far behind real time.
+    pub skipped_audio_samples: u64,
+    /// NaN/inf/subnormal samples replaced by silence, and samples clipped to ±1.
+    pub repaired_samples: u64,
+    pub clipped_samples: u64,
+    pub max_context_deviation: f32,
+    pub osc: Option<SendReport>,
+    /// Why the stream ended early (device lost, ...), if it did. Frames before it were kept.
+    pub stopped_by: Option<String>,
+    /// Resident memory (kB, Linux) against seconds of audio processed, once a minute of audio.
+    pub rss_kb: Vec<(f64, u64)>,
+}
+
+/// Resident set size of this process in kB (Linux `/proc`); `None` elsewhere.
+pub fn rss_kb() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+pub(crate) fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    let i = ((sorted.len() - 1) as f64 * p).round() as usize;
+    Some(sorted[i])
+}
+
+/// Fills the latency figures from the sender's per-frame measurements (ready → datagram left).
+pub fn add_send_report(stats: &mut StreamStats, report: SendReport) {
+    let mut l: Vec<f64> = report.latencies_s.iter().map(|s| s * 1e3).collect();
+    l.sort_by(f64::total_cmp);
+    stats.latency_ms_p50 = percentile(&l, 0.5);
+    stats.latency_ms_p95 = percentile(&l, 0.95);
+    stats.latency_ms_max = l.last().copied();
+    stats.osc = Some(report);
+}
+
+/// The live status line (stderr, one line rewritten in place).
+pub(crate) fn print_status(
+    frames: u64,
+    t0: Instant,
+    compute: Duration,
+    input: &InputStats,
+    lags: &[f64],
+) {
+    let audio = input.audio_s;
+    let tail = &lags[lags.len().saturating_sub(60)..];
+    let mut t: Vec<f64> = tail.to_vec();
+    t.sort_by(f64::total_cmp);
+    let p50 = percentile(&t, 0.5)
+        .map(|v| format!("{:.0} ms", v * 1e3))
+        .unwrap_or_else(|| "–".into());
+    let _ =
+        write!(
+        std::io::stderr(),
+        "\r{:7.1} s  frames {frames:6}  latency {p50:>7}  rtf {:.2}  dropped {}  wall {:.1} s   ",
+        audio,
+        if audio > 0.0 { compute.as_secs_f64() / audio } else { 0.0 },
+        input.dropped,
+        t0.elapsed().as_secs_f64()
+    );
+}
