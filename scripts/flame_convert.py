@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Convert a licensed FLAME model (FLAME 2020 / 2023 `generic_model.pkl` / `flame2023.pkl`) to
-the safetensors file facecast reads (`facecast stream --flame FILE`, runtime/src/rig/flame_model.rs).
+the safetensors file facecast reads (`facecast stream --flame FILE`, engine/src/rig/flame_model.rs).
 
 FLAME is not facecast's to ship: register at https://flame.is.tue.mpg.de, accept its licence,
 download the model, then run

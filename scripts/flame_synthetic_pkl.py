@@ -2,7 +2,7 @@
 """Write a small synthetic FLAME-like pickle with the keys and object types of FLAME 2020's
 `generic_model.pkl` (chumpy `Ch` arrays, a scipy CSC `J_regressor`, numpy arrays, protocol 2),
 for testing scripts/flame_convert.py without the real (licensed) model. Values follow closed-form
-formulas that runtime/tests/rig_flame_convert.rs recomputes.
+formulas that engine/tests/rig_flame_convert.rs recomputes.
 
     python3 scripts/flame_synthetic_pkl.py out.pkl [--vertices 60] [--drop KEY]
 """

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Runs facecast's whole test suite: formatting, lints, and every test of every crate (release build,
-# because the model parity tests are heavy).
+# Runs facecast's whole test suite: formatting, lints, the crate-graph check, and every test of every
+# crate (release build, because the model parity tests are heavy).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -20,4 +20,6 @@ fi
 
 cargo fmt --all --check
 cargo clippy --workspace --all-targets --release --locked -- -D warnings
+# The crate graph: no forbidden edge (docs/ARCHITECTURE.md), e.g. engine → candle, plugin → cpal.
+cargo xtask deps
 cargo test --workspace --release --locked

@@ -2,7 +2,7 @@
 //! synthetic model) with 50 and 100 expressions, linear only and with Gauss-Newton; a FLAME →
 //! ARKit retarget map; One Euro smoothing; blinks + gaze. Baselines in the same run: one full
 //! FLAME forward pass (LBS) and a plain f32 mat-vec of the pseudo-inverse's size.
-//! Run with `cargo bench -p facecast-model --bench rig`. Prints medians.
+//! Run with `cargo bench -p facecast-engine --bench rig`. Prints medians.
 
 #[path = "../tests/rig_common/mod.rs"]
 mod rig_common;

@@ -7,6 +7,8 @@
 //! [`run`] is the one loop every front door (the `facecast` command and the plugin) drives.
 //! `docs/ARCHITECTURE.md` draws the whole data flow and the crate map.
 
+#![warn(missing_docs)]
+
 pub mod audio;
 mod error;
 pub mod metrics;
@@ -19,4 +21,4 @@ pub mod source;
 
 pub use error::{Error, Result};
 pub use plan::{Preset, WindowPlan};
-pub use scheduler::{Committed, Scheduler, WindowModel, WindowRequest, CROSSFADE_FRAMES};
+pub use scheduler::{Scheduler, WindowModel, WindowRequest, CROSSFADE_FRAMES};

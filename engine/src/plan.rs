@@ -19,8 +19,10 @@ pub enum Preset {
 }
 
 impl Preset {
+    /// Every preset, from best motion to lowest latency.
     pub const ALL: [Preset; 3] = [Preset::Quality, Preset::Balanced, Preset::LowLatency];
 
+    /// The name the command line and the plugin use (`quality`, `balanced`, `low-latency`).
     pub fn name(self) -> &'static str {
         match self {
             Preset::Quality => "quality",
@@ -65,8 +67,11 @@ impl std::str::FromStr for Preset {
 /// A validated window geometry.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct WindowPlan {
+    /// C: frames already sent that the window repeats and the model keeps.
     pub context: usize,
+    /// H: frames committed per window.
     pub hop: usize,
+    /// L: frames generated past the hop and thrown away.
     pub lookahead: usize,
 }
 
@@ -95,6 +100,7 @@ impl WindowPlan {
         })
     }
 
+    /// The preset's geometry through [`Self::new`].
     pub fn from_preset(p: Preset, multiple: usize) -> Result<Self> {
         let (c, h, l) = p.frames();
         Self::new(c, h, l, multiple)

@@ -1,8 +1,8 @@
 //! The chunk scheduler: turns a stream of 16 kHz audio into committed 30 fps frames, running the
 //! models on overlapping windows whose first frames are the frames already sent.
 //!
-//! It is synchronous and clock-free so that it is deterministic and testable; the worker thread in
-//! [`super::worker`] feeds it and measures time.
+//! It is synchronous and clock-free so that it is deterministic and testable; the run loop in
+//! [`crate::run`] feeds it and measures time.
 
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -30,6 +30,8 @@ pub struct WindowRequest<'a> {
     /// The first `context_frames` frames of the window, already sent (row-major, frames × channels):
     /// the model must in-paint them and keep them exactly.
     pub context: &'a [f32],
+    /// C for this window: how many of its first frames `context` holds (at most the plan's
+    /// context; fewer at stream start, before that many frames have been sent).
     pub context_frames: usize,
     /// Counts windows from stream start; models derive their per-window noise seed from it.
     pub window_index: u64,
@@ -71,13 +73,15 @@ pub trait WindowModel: Send {
 /// A frame the scheduler committed, with the wall time at which the audio at its end arrived
 /// (when known), for latency measurement.
 #[derive(Debug, Clone)]
-pub struct Committed {
+pub(crate) struct Committed {
     pub frame: Frame,
     pub audio_ready: Option<Instant>,
     /// Index of the window that produced it (for marking chunk boundaries).
     pub window_index: u64,
 }
 
+/// The chunk scheduler over one model (see the module doc); the [run loop](crate::run) feeds it
+/// audio and takes the committed frames, in order, each exactly once.
 pub struct Scheduler<M: WindowModel> {
     model: M,
     plan: WindowPlan,
@@ -162,6 +166,7 @@ impl<M: WindowModel> Scheduler<M> {
         })
     }
 
+    /// The geometry in use (the requested plan, its context grown to fit the model).
     pub fn plan(&self) -> WindowPlan {
         self.plan
     }
@@ -178,10 +183,12 @@ impl<M: WindowModel> Scheduler<M> {
         self.crossfade = frames;
     }
 
+    /// The model's frame layout.
     pub fn layout(&self) -> &Arc<Layout> {
         &self.layout
     }
 
+    /// The model, e.g. to make it cheaper between windows ([`WindowModel::reduce_cost`]).
     pub fn model_mut(&mut self) -> &mut M {
         &mut self.model
     }
@@ -219,7 +226,7 @@ impl<M: WindowModel> Scheduler<M> {
     }
 
     /// Appends audio and commits every frame that the new audio completes.
-    pub fn push_audio(
+    pub(crate) fn push_audio(
         &mut self,
         samples: &[f32],
         sink: &mut dyn FnMut(Committed),
@@ -240,7 +247,7 @@ impl<M: WindowModel> Scheduler<M> {
 
     /// Ends the stream: pads the end with silence and commits the remaining frames, so the animation
     /// covers the audio up to its last sample.
-    pub fn flush(&mut self, sink: &mut dyn FnMut(Committed)) -> Result<()> {
+    pub(crate) fn flush(&mut self, sink: &mut dyn FnMut(Committed)) -> Result<()> {
         if self.flushed {
             return Ok(());
         }

@@ -285,5 +285,5 @@ fn main() {
             "  (set FACECAST_TORCH_PYTHON to a Python with torch for the side-by-side baseline)"
         );
     }
-    println!("PyTorch anchors (shared/research/perf-anchors.md, official code, this machine): face denoiser 1.91 ms ([1], T=30), 2.31 ms ([1,2], T=30); head 1.5 ms ([1,1,1,1,1], T=96); official face step with cached features 8.07 ms, head step 1.41 ms; 4.9 s per 1.07 s of motion at 500 steps (cached features, incl. 2 wav2vec2 passes of 82 ms).");
+    println!("PyTorch reference (official code, random weights, 2-vCPU dev machine; docs/3diface.md §8): face denoiser 1.91 ms ([1], T=30), 2.31 ms ([1,2], T=30); head 1.5 ms ([1,1,1,1,1], T=96); official face step with cached features 8.07 ms, head step 1.41 ms; 4.9 s per 1.07 s of motion at 500 steps (cached features, incl. 2 wav2vec2 passes of 82 ms).");
 }

@@ -259,7 +259,7 @@ fn main() {
             }
         }
         Err(_) => println!(
-            "not measured (set FACECAST_TORCH_PYTHON); research figure on this machine: 93 ms for 1 s -> ratio {:.2}",
+            "not measured (set FACECAST_TORCH_PYTHON); reference figure (docs/wav2vec2.md §9): 93 ms for 1 s -> ratio {:.2}",
             one_s / 93.0
         ),
     }

@@ -7,6 +7,8 @@
 //! [`facecast_engine::WindowModel`]). `docs/3diface.md` and `docs/wav2vec2.md` describe what the
 //! code relies on.
 
+#![warn(missing_docs)]
+
 pub mod diffusion;
 mod error;
 pub mod kernels;

@@ -1,4 +1,4 @@
-//! The facecast CLAP/VST3 plugin: a thin shell around the runtime engine.
+//! The facecast CLAP/VST3 plugin: a thin shell around the engine's run loop.
 //!
 //! `process` passes the audio through, delayed by the latency it reports (the engine's motion
 //! latency for the preset), and hands a mono downmix to a lock-free ring. Worker threads

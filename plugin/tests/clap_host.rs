@@ -1,6 +1,7 @@
 //! The bundled `facecast.clap` in a headless CLAP host (clack-host): descriptor, ports, params,
 //! latency, state; speech processed at several rates and block sizes with the animation received
-//! on a UDP socket; an offline bounce; transport jumps; a model that fails to load.
+//! on a UDP socket; an offline bounce; transport jumps; a model that fails to load; blinks from
+//! the engine's rig chain.
 
 mod clap_util;
 mod common;
@@ -54,9 +55,11 @@ fn clap_descriptor_ports_params_latency_and_state() {
     assert_eq!(
         names,
         [
+            "Blinks",
             "Diffusion steps",
             "Enable",
             "Expressiveness",
+            "Gaze",
             "Guidance scale",
             "Head motion",
             "OSC port",
@@ -64,7 +67,8 @@ fn clap_descriptor_ports_params_latency_and_state() {
             "Preset",
             "Profile",
             "Seed",
-            "Send only while playing"
+            "Send only while playing",
+            "Smoothing"
         ]
     );
 
@@ -330,4 +334,54 @@ fn clap_model_failure_passes_audio_and_reports() {
     assert!(rx
         .settle(Duration::from_millis(300), Duration::from_secs(5))
         .is_empty());
+}
+
+/// The highest eyeBlinkLeft weight and the number of blinks (rises through 0.5) in a bounce of
+/// `seconds` of speech with the Blinks switch as given.
+fn bounce_blinks(entry: &PluginEntry, blinks: bool, seconds: f64) -> (f32, usize, usize) {
+    let rate = 48_000u32;
+    let character = if blinks { "blinks-on" } else { "blinks-off" };
+    let rx = Receiver::start(Profile::Arkit, character);
+    let mut p = Plugin::new(entry);
+    with_text(&mut p, character, "");
+    p.set(&[
+        ("OSC port", port_norm(rx.port)),
+        ("Preset", 1.0),
+        ("Blinks", if blinks { 1.0 } else { 0.0 }),
+    ]);
+    p.set_offline(true);
+    let speech = speech(rate, seconds);
+    let expected = frames_for(speech.len(), rate);
+    run(&mut p, rate, 4096, &stereo(&speech), &|at| Some(at as i64));
+    let frames = rx.wait_until(
+        |f| f.last().is_some_and(|f| f.frame.index() + 1 >= expected),
+        Duration::from_secs(60),
+    );
+    let blink = facecast_protocol::arkit_index("eyeBlinkLeft").unwrap();
+    let weights: Vec<f32> = frames
+        .iter()
+        .map(|f| {
+            f.frame
+                .group(facecast_protocol::GroupKind::Arkit)
+                .expect("an ARKit group")[blink]
+        })
+        .collect();
+    let rises = weights.windows(2).filter(|w| w[0] < 0.5 && w[1] >= 0.5).count();
+    let max = weights.iter().copied().fold(0.0f32, f32::max);
+    (max, rises, frames.len())
+}
+
+#[test]
+fn clap_blinks_come_from_the_engines_rig_chain() {
+    let entry = entry();
+    let seconds = 12.0;
+    let (off_max, off_blinks, off_frames) = bounce_blinks(&entry, false, seconds);
+    let (on_max, on_blinks, on_frames) = bounce_blinks(&entry, true, seconds);
+    let expected = frames_for((seconds * 48_000.0) as usize, 48_000) as usize;
+    assert_eq!((off_frames, on_frames), (expected, expected));
+    // The model alone never closes the eyes; the rig chain's blinks (17 a minute at rest, more
+    // at phrase ends) close them fully, a few times in 12 s.
+    assert!(off_max < 0.3 && off_blinks == 0, "off: max {off_max}, {off_blinks} blinks");
+    assert!(on_max > 0.9, "on: max {on_max}");
+    assert!((1..=12).contains(&on_blinks), "on: {on_blinks} blinks in {seconds} s");
 }

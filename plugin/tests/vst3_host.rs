@@ -326,9 +326,11 @@ fn vst3_class_buses_params_latency_and_state() {
     }
     let mut names: Vec<&str> = p.params.keys().map(|s| s.as_str()).collect();
     names.sort();
-    assert_eq!(names.len(), 11, "{names:?}");
+    assert_eq!(names.len(), 14, "{names:?}");
     assert!(names.contains(&"Preset") && names.contains(&"OSC port"));
     assert!(names.contains(&"Precision bf16 (AMX)"));
+    // The rig chain's switches.
+    assert!(["Blinks", "Gaze", "Smoothing"].iter().all(|n| names.contains(n)));
 
     // Mono and stereo are accepted, a 5-channel layout is not.
     assert_eq!(p.set_channels(1), kResultOk);

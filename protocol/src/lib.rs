@@ -2,6 +2,8 @@
 //! (FLAME, ARKit-52, VMC), and the recording formats (JSON, CSV). No ML and no audio I/O here.
 //!
 //! - [`clock`]: the model clock (16 kHz audio, 30 fps motion), defined once.
+//! - [`dataset`]: the dataset format (DATASET.md): manifest, clip entries, splits, phoneme
+//!   files, file naming and the dataset's frame-count rule.
 //! - [`Layout`] / [`Group`]: which channel groups a frame carries (data, serde).
 //! - [`Frame`]: one instant of motion, stored flat.
 //! - [`recording::Recording`]: header + frames, JSON and CSV, bit-exact round trips.
@@ -12,6 +14,7 @@
 
 pub mod arkit;
 pub mod clock;
+pub mod dataset;
 pub mod error;
 pub mod frame;
 pub mod layout;

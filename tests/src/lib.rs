@@ -1,2 +1,2 @@
-//! Tests that cross crates live in `tests/tests/` (the runtime's engine and sinks checked with the
+//! Tests that cross crates live in `tests/tests/` (the engine and sinks checked with the
 //! protocol crate's decoder, on loopback UDP).

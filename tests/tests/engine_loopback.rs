@@ -1,4 +1,4 @@
-//! Across crates: the runtime's streaming engine end to end on loopback — audio → scheduler → OSC
+//! Across crates: the streaming engine end to end on loopback — audio → scheduler → OSC
 //! sender → a UDP socket in the test, decoded with the protocol crate. The motion model is a small
 //! deterministic test model (speech energy → jaw), so these tests check the engine, not 3DiFACE.
 

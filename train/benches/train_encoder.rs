@@ -5,7 +5,7 @@
 //! elementary candle ops (`with_elementary_ops(true)`, the implementation before the fused
 //! ops; the head, loss and AdamW are shared). Rounds
 //! alternate the two so machine load hits both alike. Run with
-//! `cargo bench -p facecast-model --bench train_encoder` (`-- ROUNDS` to change the count,
+//! `cargo bench -p facecast-train --bench train_encoder` (`-- ROUNDS` to change the count,
 //! `-- fused` to time the fused path alone, e.g. under a profiler).
 
 use std::time::Instant;

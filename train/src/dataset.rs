@@ -1,61 +1,23 @@
 //! Reader of the facecast dataset format (DATASET.md): the manifest, clips by split, 16 kHz audio,
 //! motion recordings and optional phoneme timings, and the mapping of layout groups to channels.
+//!
+//! The format's types are `facecast_protocol::dataset`'s; this module re-exports the ones its API
+//! hands out.
 
 use std::path::{Path, PathBuf};
 
-use facecast_protocol::{GroupKind, Layout, Recording};
-use serde::Deserialize;
-
 use facecast_engine::audio::read_wav;
+use facecast_protocol::clock::{FPS, SAMPLE_RATE};
+use facecast_protocol::dataset::{
+    Manifest, PhonemeFile, MANIFEST_FILE, MANIFEST_FORMAT, MANIFEST_VERSION, PHONEMES_FORMAT,
+};
+use facecast_protocol::{GroupKind, Layout, Recording};
+
 use crate::{Error, Result};
 
-pub const DATASET_FORMAT: &str = "facecast-dataset";
-pub const SAMPLE_RATE: u32 = 16_000;
-pub const FPS: f64 = 30.0;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Split {
-    Train,
-    Validation,
-    Test,
-    TestVoice,
-}
-
-/// One manifest entry (unknown fields are ignored: the generator adds its own).
-#[derive(Debug, Clone, Deserialize)]
-pub struct ClipEntry {
-    pub id: String,
-    pub split: Split,
-    pub style: usize,
-    pub audio: PathBuf,
-    pub motion: PathBuf,
-    #[serde(default)]
-    pub phonemes: Option<PathBuf>,
-    /// The clean clip an augmented variant was made from.
-    #[serde(default)]
-    pub source: Option<String>,
-    #[serde(default)]
-    pub augmentation: Option<serde_json::Value>,
-}
-
-impl ClipEntry {
-    pub fn is_augmented(&self) -> bool {
-        self.augmentation.is_some()
-    }
-}
-
-#[derive(Debug, Deserialize)]
-struct ManifestFile {
-    format: String,
-    version: u32,
-    sample_rate: u32,
-    fps: f64,
-    layout: Layout,
-    #[serde(default)]
-    styles: Vec<serde_json::Value>,
-    clips: Vec<ClipEntry>,
-}
+pub use facecast_protocol::dataset::{
+    frames_for_samples, ClipEntry, PhonemeEntry as Phoneme, Split,
+};
 
 /// An opened dataset folder.
 #[derive(Debug, Clone)]
@@ -77,19 +39,6 @@ pub struct ClipData {
     pub motion: Vec<f32>,
 }
 
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-pub struct Phoneme {
-    pub phoneme: String,
-    pub start: f64,
-    pub end: f64,
-}
-
-#[derive(Deserialize)]
-struct PhonemeFile {
-    format: String,
-    phonemes: Vec<Phoneme>,
-}
-
 fn file_err(path: &Path, message: impl Into<String>) -> Error {
     Error::File {
         path: path.to_path_buf(),
@@ -97,34 +46,25 @@ fn file_err(path: &Path, message: impl Into<String>) -> Error {
     }
 }
 
-/// Frames of a clip of `samples` samples: one for every k with k/30 ≤ the last sample's time.
-pub fn frames_for_samples(samples: usize) -> usize {
-    if samples == 0 {
-        0
-    } else {
-        ((samples - 1) as f64 * FPS / SAMPLE_RATE as f64).floor() as usize + 1
-    }
-}
-
 impl Dataset {
     pub fn open(dir: &Path) -> Result<Self> {
-        let path = dir.join("manifest.json");
+        let path = dir.join(MANIFEST_FILE);
         let text = std::fs::read_to_string(&path).map_err(|source| Error::Io {
             path: path.clone(),
             source,
         })?;
-        let m: ManifestFile = serde_json::from_str(&text)
+        let m: Manifest = serde_json::from_str(&text)
             .map_err(|e| file_err(&path, format!("not a facecast dataset manifest: {e}")))?;
-        if m.format != DATASET_FORMAT || m.version != 1 {
+        if m.format != MANIFEST_FORMAT || m.version != MANIFEST_VERSION {
             return Err(file_err(
                 &path,
                 format!(
-                    "format `{}` version {} is not `{DATASET_FORMAT}` version 1",
+                    "format `{}` version {} is not `{MANIFEST_FORMAT}` version {MANIFEST_VERSION}",
                     m.format, m.version
                 ),
             ));
         }
-        if m.sample_rate != SAMPLE_RATE || (m.fps - FPS).abs() > 1e-9 {
+        if m.sample_rate != SAMPLE_RATE || (m.fps - f64::from(FPS)).abs() > 1e-9 {
             return Err(file_err(
                 &path,
                 format!(
@@ -186,7 +126,7 @@ impl Dataset {
                 "the recording's layout differs from the manifest's layout",
             ));
         }
-        if (rec.header().fps - FPS).abs() > 1e-9 {
+        if (rec.header().fps - f64::from(FPS)).abs() > 1e-9 {
             return Err(file_err(
                 &mpath,
                 format!("{} fps, expected {FPS}", rec.header().fps),
@@ -240,10 +180,10 @@ impl Dataset {
         })?;
         let f: PhonemeFile = serde_json::from_str(&text)
             .map_err(|e| file_err(&path, format!("not a phoneme file: {e}")))?;
-        if f.format != "facecast-phonemes" {
+        if f.format != PHONEMES_FORMAT {
             return Err(file_err(
                 &path,
-                format!("format `{}` is not facecast-phonemes", f.format),
+                format!("format `{}` is not {PHONEMES_FORMAT}", f.format),
             ));
         }
         Ok(Some(f.phonemes))

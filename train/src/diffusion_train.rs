@@ -10,7 +10,7 @@
 //!   probability `guide_prob`, known frames (a contiguous in-painting gap of random size, or random
 //!   keyframes) carry the clean pose with flag 1; loss = x0 MSE + mask loss on known frames +
 //!   velocity. Its audio features are the frozen face model's `audio_feature_map` output, which is
-//!   what `Holistic` feeds it (shared/research/3diface-official.md §1, §4).
+//!   what `Holistic` feeds it (docs/3diface.md §1, §3).
 //! - Randomness of step `k` is drawn from a generator seeded by (seed, phase, k), so a resumed run
 //!   takes exactly the steps an uninterrupted one would.
 

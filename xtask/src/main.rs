@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 
 mod bundle;
 mod corpus;
+mod deps;
 mod eval;
 
 #[derive(Parser)]
@@ -46,6 +47,9 @@ enum Task {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// Check the crate graph: fails when a dependency edge docs/ARCHITECTURE.md forbids exists
+    /// (e.g. engine → candle, plugin → cpal).
+    Deps,
     /// Run a benchmark that prints its table: `stream` (RTF, latency, seams per preset, official
     /// size and default model), `motion` (denoisers and sampling), `wav2vec2`, `wav2vec2-kernels`,
     /// `rig`. Extra arguments go to the benchmark (e.g. `stream --quick`).
@@ -67,6 +71,7 @@ fn main() -> Result<()> {
         Task::Corpus(args) => corpus::run(&args),
         Task::Eval(args) => eval::run(&args),
         Task::Bundle { args } => bundle::run(&args),
+        Task::Deps => deps::run(),
         Task::Bench { name, args } => bench(&name, &args),
     }
 }

@@ -7,8 +7,11 @@ use crate::{Error, Result};
 /// Decoded audio, samples interleaved by channel, scaled to [-1, 1].
 #[derive(Debug, Clone, PartialEq)]
 pub struct AudioClip {
+    /// Sampling rate, Hz.
     pub sample_rate: u32,
+    /// Channels per frame (interleaved in `samples`).
     pub channels: usize,
+    /// `frames × channels` samples, frame-major.
     pub samples: Vec<f32>,
 }
 
@@ -18,6 +21,7 @@ impl AudioClip {
         self.samples.len() / self.channels.max(1)
     }
 
+    /// Length in seconds.
     pub fn duration_s(&self) -> f64 {
         self.frames() as f64 / self.sample_rate as f64
     }

@@ -18,12 +18,17 @@ use crate::{Error, Result};
 /// One capture device as the user sees it.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct InputDevice {
+    /// The cpal host it belongs to (`alsa`, `jack`, ...).
     pub host: String,
     /// Stable identifier, e.g. `alsa:default`, `jack:input`.
     pub id: String,
+    /// Human-readable name (the id when the device gives none).
     pub name: String,
+    /// The device's default input rate, Hz, when it reports one.
     pub default_rate: Option<u32>,
+    /// The device's default input channel count, when it reports one.
     pub default_channels: Option<u16>,
+    /// Whether it is its host's default input.
     pub is_default: bool,
 }
 
@@ -68,6 +73,7 @@ pub struct LiveOptions {
     pub host: Option<String>,
     /// Matched against the device id (substring) or its name (exact); `None` = default input.
     pub device: Option<String>,
+    /// Which input channel to capture, or the mean of all of them.
     pub channels: ChannelSelect,
     /// Requested sample rate; `None` = the device's default.
     pub sample_rate: Option<u32>,
@@ -80,11 +86,14 @@ pub struct LiveOptions {
 /// A running capture. Dropping it stops the stream.
 pub struct LiveInput {
     pub(crate) stream: cpal::Stream,
-    pub consumer: rtrb::Consumer<f32>,
+    pub(crate) consumer: rtrb::Consumer<f32>,
+    /// The rate the device delivers, Hz (before resampling).
     pub sample_rate: u32,
+    /// Channels the device delivers (mixed or selected to mono in the callback).
     pub device_channels: u16,
+    /// The device's id (see [`InputDevice::id`]), for messages.
     pub device: String,
-    pub counters: Arc<LiveCounters>,
+    pub(crate) counters: Arc<LiveCounters>,
     pub(crate) failure: Arc<Mutex<Option<String>>>,
 }
 

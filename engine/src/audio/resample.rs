@@ -52,6 +52,8 @@ pub struct StreamResampler {
 }
 
 impl StreamResampler {
+    /// A resampler from `from` Hz to `to` Hz (a pass-through when they are equal). Errors on a
+    /// rate of 0 or one rubato cannot build.
     pub fn new(from: u32, to: u32) -> Result<Self> {
         if from == 0 || to == 0 {
             return Err(construction(from, to, "sample rates must be positive"));
@@ -85,6 +87,7 @@ impl StreamResampler {
         })
     }
 
+    /// The rate it reads, Hz.
     pub fn input_rate(&self) -> u32 {
         self.from
     }
@@ -143,6 +146,7 @@ impl StreamResampler {
         Ok(())
     }
 
+    /// Starts a new stream at the same rates: drops buffered input and re-arms the delay trim.
     pub fn reset(&mut self) {
         if let Some(r) = self.inner.as_mut() {
             r.reset();

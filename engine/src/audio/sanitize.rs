@@ -13,6 +13,7 @@ pub struct SanitizeStats {
 }
 
 impl SanitizeStats {
+    /// Adds `other`'s counts to these.
     pub fn add(&mut self, other: SanitizeStats) {
         self.non_finite += other.non_finite;
         self.subnormal += other.subnormal;

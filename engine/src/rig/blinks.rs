@@ -19,9 +19,9 @@
 //!   log-normal(median 0.25°, σ 0.5) amplitude every log-normal(median 0.45 s) move the eyes
 //!   around the target; both eyes rotate together and reach a new target within ~2 frames.
 //!
-//! The numbers are the project's brief (rate 15–20/min, duration 100–400 ms, more at phrase
-//! ends); ../shared/research/anchors.md gives none (it only records that Audio2Face-3D and SG Com
-//! produce blinks and eye darts), so the shape parameters above are our own choices.
+//! The rates and durations are the project's targets (15–20 blinks/min, 100–400 ms, more at
+//! phrase ends); the distribution shapes above are facecast's own choices. For where the adapters
+//! sit in the data flow, see docs/ARCHITECTURE.md §1 (rig adapters).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -34,6 +34,7 @@ use crate::{Error, Result};
 /// Blink parameters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BlinkConfig {
+    /// Seed of the blink timing and durations (the same seed gives the same blinks).
     pub seed: u64,
     /// Blinks per minute at rest.
     pub rate_per_min: f64,
@@ -57,6 +58,7 @@ impl Default for BlinkConfig {
 /// Gaze parameters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GazeConfig {
+    /// Seed of the fixations and micro-saccades.
     pub seed: u64,
     /// Median fixation duration, seconds.
     pub fixation_median_s: f64,
@@ -93,7 +95,7 @@ fn lognormal(median: f64, sigma: f64) -> LogNormal<f64> {
 }
 
 /// Blink state machine over frames.
-pub struct Blinks {
+pub(crate) struct Blinks {
     cfg: BlinkConfig,
     rng: ChaCha8Rng,
     interval: LogNormal<f64>,
@@ -231,7 +233,7 @@ fn smoothstep(x: f64) -> f64 {
 }
 
 /// Gaze: fixations with micro-saccades.
-pub struct Gaze {
+pub(crate) struct Gaze {
     rng: ChaCha8Rng,
     fixation: LogNormal<f64>,
     micro_interval: LogNormal<f64>,

@@ -65,6 +65,7 @@ impl Default for FitConfig {
 /// One frame's parameters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FitResult {
+    /// FLAME expression coefficients, [`FitConfig::expressions`] of them.
     pub expression: Vec<f32>,
     /// Jaw axis-angle, radians.
     pub jaw: [f32; 3],
@@ -351,10 +352,11 @@ impl FlameFit {
         })
     }
 
+    /// The FLAME model it fits.
     pub fn model(&self) -> &Arc<FlameModel> {
         &self.model
     }
-    pub fn config(&self) -> &FitConfig {
+    pub(crate) fn config(&self) -> &FitConfig {
         &self.cfg
     }
     /// The subject's FLAME shape coefficients (empty unless [`FitBase::Subject`]).

@@ -51,13 +51,21 @@ pub struct FlameModel {
 /// The parts of a model, in the converted file's layouts (see the module table).
 #[derive(Debug, Clone)]
 pub struct FlameParts {
+    /// Mean head, `N × 3`, metres.
     pub v_template: Vec<f32>,
+    /// Identity basis, `N × 3 × n_shape`.
     pub shapedirs: Vec<f32>,
+    /// Identity directions (Ks).
     pub n_shape: usize,
+    /// Expression basis, `N × 3 × n_expr`.
     pub exprdirs: Vec<f32>,
+    /// Expression directions (Ke).
     pub n_expr: usize,
+    /// Pose-corrective blendshapes, `N × 3 × 9(J−1)`.
     pub posedirs: Vec<f32>,
+    /// Joint regressor, `J × N`.
     pub j_regressor: Vec<f32>,
+    /// Skinning weights, `N × J`.
     pub weights: Vec<f32>,
     /// −1 for the root.
     pub parents: Vec<i64>,
@@ -196,15 +204,19 @@ impl FlameModel {
         .map_err(|e| file_err(e.to_string()))
     }
 
+    /// Vertices, N.
     pub fn n_vertices(&self) -> usize {
         self.n_vertices
     }
+    /// Identity directions.
     pub fn n_shape(&self) -> usize {
         self.n_shape
     }
+    /// Expression directions.
     pub fn n_expr(&self) -> usize {
         self.n_expr
     }
+    /// Mean head, `3N` values (xyz per vertex), metres.
     pub fn v_template(&self) -> &[f32] {
         &self.v_template
     }
@@ -228,6 +240,7 @@ impl FlameModel {
     pub fn weights(&self) -> &[f32] {
         &self.weights
     }
+    /// Each joint's parent (`None` for the root, joint 0).
     pub fn parents(&self) -> &[Option<usize>] {
         &self.parents
     }

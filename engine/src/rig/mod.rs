@@ -1,5 +1,6 @@
 //! Rig adapters: committed frames of a model's layout → frames of the layout a receiver wants
-//! (DESIGN.md data flow: committed frames → rig adapters → sinks). One adapter per file:
+//! (docs/ARCHITECTURE.md §1, data flow: committed frames → rig adapters → sinks). One adapter per
+//! file:
 //!
 //! - [`flame_model`]: the user's converted FLAME file; [`flame_fit`]: FLAME expression + jaw from
 //!   vertices (the official 3DiFACE face model's output);
@@ -12,7 +13,7 @@
 pub mod blinks;
 pub mod flame_fit;
 pub mod flame_model;
-pub mod linalg;
+pub(crate) mod linalg;
 pub mod retarget;
 pub mod retarget_fit;
 pub mod smoothing;
@@ -36,22 +37,29 @@ pub struct RigConfig {
     pub flame: Option<FlameSpec>,
     /// Then map to another layout.
     pub map: Option<MapFile>,
+    /// Then procedural blinks (ARKit eyeBlink channels, FLAME eyes).
     pub blinks: Option<BlinkConfig>,
+    /// Then procedural gaze (ARKit eyeLook channels, FLAME eye rotations).
     pub gaze: Option<GazeConfig>,
+    /// Last, output smoothing per channel group.
     pub smoothing: SmoothingConfig,
 }
 
 /// A FLAME fit: model, what the vertices are relative to, fit options.
 #[derive(Clone)]
 pub struct FlameSpec {
+    /// The user's converted FLAME model.
     pub model: Arc<FlameModel>,
+    /// What the model's vertices are relative to.
     pub base: FitBase,
+    /// Fit options.
     pub fit: FitConfig,
     /// Keep the vertices group in the output too.
     pub keep_vertices: bool,
 }
 
 impl RigConfig {
+    /// Whether no adapter is configured (the chain would pass frames through).
     pub fn is_empty(&self) -> bool {
         self.flame.is_none()
             && self.map.is_none()
@@ -66,14 +74,18 @@ impl RigConfig {
 pub struct RigStats {
     /// Stages in order.
     pub stages: Vec<String>,
+    /// Frames run through the chain.
     pub frames: u64,
     /// FLAME fit residual per frame, mm (RMS vertex distance).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub flame_residual_mm: Vec<f32>,
+    /// Mean of `flame_residual_mm` (absent without a FLAME fit).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub flame_residual_mm_mean: Option<f32>,
+    /// 95th percentile of `flame_residual_mm`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub flame_residual_mm_p95: Option<f32>,
+    /// Largest of `flame_residual_mm`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub flame_residual_mm_max: Option<f32>,
     /// Subject neutral vs its FLAME-shape fit, mm.
@@ -82,9 +94,13 @@ pub struct RigStats {
     /// The subject's FLAME shape coefficients (send once to a FLAME receiver).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub flame_shape: Vec<f32>,
+    /// Blinks started.
     pub blinks: u64,
+    /// Of which at phrase ends.
     pub phrase_end_blinks: u64,
+    /// Gaze fixations (shifts of the gaze target).
     pub gaze_fixations: u64,
+    /// Micro-saccades within fixations.
     pub microsaccades: u64,
 }
 
@@ -263,12 +279,15 @@ impl AdapterChain {
         }
     }
 
+    /// Whether the chain has no stage (frames pass unchanged).
     pub fn is_identity(&self) -> bool {
         self.stages.is_empty()
     }
+    /// The layout the chain reads (the model's).
     pub fn input_layout(&self) -> &Arc<Layout> {
         &self.input
     }
+    /// The layout the chain writes (what the sinks receive).
     pub fn output_layout(&self) -> &Arc<Layout> {
         &self.output
     }

@@ -27,17 +27,24 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
 
+/// The `format` field of a JSON map file.
 pub const MAP_FORMAT: &str = "facecast-map";
 
 /// A map file as read or written.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MapFile {
+    /// Always [`MAP_FORMAT`].
     pub format: String,
+    /// File format version, 1.
     pub version: u32,
+    /// Output channel of each row of `matrix` (e.g. `arkit.jawOpen`).
     pub rows: Vec<String>,
+    /// Input channel of each column of `matrix` (e.g. `jaw.x`).
     pub columns: Vec<String>,
+    /// `M`: one row per entry of `rows`, one value per entry of `columns`.
     pub matrix: Vec<Vec<f32>>,
+    /// `c`, one per row; empty means zeros.
     #[serde(default)]
     pub offset: Vec<f32>,
     /// Groups copied from input to output unchanged.
@@ -107,6 +114,8 @@ pub struct LinearMap {
 }
 
 impl MapFile {
+    /// Reads a map: CSV when the extension is `.csv`, JSON otherwise (checking format and
+    /// version).
     pub fn read(path: &Path) -> Result<MapFile> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
             path: path.to_path_buf(),
@@ -214,6 +223,7 @@ impl MapFile {
         s
     }
 
+    /// Writes the map: CSV when the extension is `.csv`, pretty JSON otherwise.
     pub fn write(&self, path: &Path) -> Result<()> {
         let text = if path
             .extension()
@@ -358,9 +368,11 @@ impl LinearMap {
         })
     }
 
+    /// The layout the map reads.
     pub fn input_layout(&self) -> &Arc<Layout> {
         &self.input
     }
+    /// The layout it writes: the groups its rows name plus the `pass` groups.
     pub fn output_layout(&self) -> &Arc<Layout> {
         &self.output
     }

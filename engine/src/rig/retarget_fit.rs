@@ -12,15 +12,20 @@ use crate::{Error, Result};
 
 /// Paired examples: `sources[t]` (laid out by `source`) belongs with `targets[t]` (by `target`).
 pub struct Examples<'a> {
+    /// Layout of the input examples.
     pub source: &'a Layout,
+    /// Layout of the output examples.
     pub target: &'a Layout,
+    /// Input frames, one `source.len()` vector per instant.
     pub sources: &'a [Vec<f32>],
+    /// Output frames, one `target.len()` vector per instant.
     pub targets: &'a [Vec<f32>],
 }
 
 /// A fitted map and how well it reproduces its examples.
 #[derive(Debug, Clone)]
 pub struct FittedMap {
+    /// The fitted map.
     pub map: MapFile,
     /// RMS error over every example and output channel.
     pub rms: f64,

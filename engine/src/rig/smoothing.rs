@@ -6,8 +6,10 @@
 //!   `d_cutoff` = 1 Hz.
 //! - Minimum hold: a channel may reverse direction at most once per hold period; a reversal that
 //!   comes sooner is held at the turning value until the period has passed. It removes the
-//!   flicker that users of viseme-driven rigs complain about (anchors.md §2: HeadAudio #3, a
+//!   flicker that users of viseme-driven rigs complain about (met4citizen/HeadAudio issue #3: a
 //!   120 ms hold "looks markedly more natural").
+//!
+//! The adapter's place in the chain: see docs/ARCHITECTURE.md §1 (rig adapters).
 //!
 //! Specs (`--smooth`, `--min-hold`): `[GROUP=]one-euro[:MIN_CUTOFF,BETA]`, `[GROUP=]none`,
 //! `[GROUP=]MS`; a spec without a group applies to every group without its own.
@@ -46,10 +48,10 @@ impl Default for OneEuro {
 /// Per-group smoothing choices; `default` applies to groups without an entry.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct SmoothingConfig {
-    pub one_euro_default: Option<OneEuro>,
-    pub one_euro: BTreeMap<GroupKind, Option<OneEuro>>,
-    pub hold_default_s: Option<f64>,
-    pub hold_s: BTreeMap<GroupKind, Option<f64>>,
+    pub(crate) one_euro_default: Option<OneEuro>,
+    pub(crate) one_euro: BTreeMap<GroupKind, Option<OneEuro>>,
+    pub(crate) hold_default_s: Option<f64>,
+    pub(crate) hold_s: BTreeMap<GroupKind, Option<f64>>,
 }
 
 fn split_group(spec: &str) -> Result<(Option<GroupKind>, &str)> {
@@ -67,7 +69,7 @@ fn split_group(spec: &str) -> Result<(Option<GroupKind>, &str)> {
 }
 
 impl SmoothingConfig {
-    pub fn is_off(&self) -> bool {
+    pub(crate) fn is_off(&self) -> bool {
         self.one_euro_default.is_none()
             && self.hold_default_s.is_none()
             && self.one_euro.values().all(Option::is_none)
@@ -225,7 +227,7 @@ fn hold_step(s: &mut HoldState, x: f32, t: f64, hold: f64) -> f32 {
 }
 
 /// The smoothing stage for one layout.
-pub struct Smoother {
+pub(crate) struct Smoother {
     /// Per value: filter and hold of its group.
     euro: Vec<Option<OneEuro>>,
     hold: Vec<Option<f64>>,

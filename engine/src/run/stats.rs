@@ -12,24 +12,33 @@ use crate::source::InputStats;
 pub struct Adaptation {
     /// Frames committed when it happened.
     pub at_frame: u64,
+    /// What it did, e.g. `hop 4 → 8 frames` or the model's own description.
     pub action: String,
 }
 
 /// Everything the user (and the benchmarks) want to know about a run.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct StreamStats {
+    /// Seconds of audio the source delivered.
     pub audio_s: f64,
-    pub wall_s: f64,
+    pub(crate) wall_s: f64,
     /// Seconds the worker spent in the models.
     pub compute_s: f64,
     /// compute_s / audio_s.
     pub real_time_factor: f64,
+    /// Frames committed.
     pub frames: u64,
-    pub windows: u64,
+    pub(crate) windows: u64,
+    /// Median latency, ms: from the arrival of the audio at a frame's end to its first OSC
+    /// datagram leaving (absent without an OSC sender or arrival times).
     pub latency_ms_p50: Option<f64>,
+    /// 95th percentile of the same latency, ms.
     pub latency_ms_p95: Option<f64>,
+    /// Largest latency, ms.
     pub latency_ms_max: Option<f64>,
+    /// What the engine did to keep up, in order.
     pub adaptations: Vec<Adaptation>,
+    /// The window geometry at the end (adaptation may have lengthened the hop).
     pub final_plan: Option<WindowPlan>,
     /// Input samples the ring had no room for (replaced by silence to keep time).
     pub dropped_audio_samples: u64,
@@ -37,9 +46,11 @@ pub struct StreamStats {
     pub skipped_audio_samples: u64,
     /// NaN/inf/subnormal samples replaced by silence, and samples clipped to ±1.
     pub repaired_samples: u64,
-    pub clipped_samples: u64,
+    pub(crate) clipped_samples: u64,
+    /// Largest difference between a context frame as sent and as a model returned it (the
+    /// sent value is kept).
     pub max_context_deviation: f32,
-    pub osc: Option<SendReport>,
+    pub(crate) osc: Option<SendReport>,
     /// Why the stream ended early (device lost, ...), if it did. Frames before it were kept.
     pub stopped_by: Option<String>,
     /// Resident memory (kB, Linux) against seconds of audio processed, once a minute of audio.

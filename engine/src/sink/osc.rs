@@ -16,8 +16,8 @@ use crate::{Error, Result};
 /// One receiver and the profile it speaks.
 #[derive(Debug, Clone)]
 pub struct OscDestination {
-    pub addr: SocketAddr,
-    pub config: OscConfig,
+    pub(crate) addr: SocketAddr,
+    pub(crate) config: OscConfig,
 }
 
 impl OscDestination {
@@ -45,12 +45,13 @@ struct Outgoing {
 /// What the sender did, returned when it stops.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct SendReport {
-    pub frames_sent: u64,
-    pub datagrams_sent: u64,
+    pub(crate) frames_sent: u64,
+    pub(crate) datagrams_sent: u64,
     /// Frames the engine could not hand over because the sender was behind.
     pub frames_dropped: u64,
     /// Datagrams the OS refused (buffer full, destination unreachable, ...).
     pub send_errors: u64,
+    /// The OS's message for the last refused datagram.
     pub last_send_error: Option<String>,
     /// Per frame: seconds from the arrival of the audio at the frame's end to its first datagram
     /// leaving (frames with a known arrival time only).
@@ -61,6 +62,7 @@ pub struct SendReport {
     pub indices: Vec<u64>,
 }
 
+/// The sender thread's handle: frames go in through [`Self::send`], [`Self::finish`] stops it.
 pub struct OscSender {
     tx: Option<Sender<Outgoing>>,
     handle: Option<JoinHandle<Result<SendReport>>>,

@@ -6,6 +6,7 @@ use facecast_protocol::{Frame, Layout, Recording, RecordingHeader};
 
 use crate::{Error, Result};
 
+/// The recording sink: every committed frame, and where each chunk started.
 pub struct Recorder {
     recording: Recording,
     /// First frame of every chunk (window) the engine committed, for plots and the seam figure.
@@ -13,7 +14,7 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    pub fn new(header: RecordingHeader) -> Result<Self> {
+    pub(crate) fn new(header: RecordingHeader) -> Result<Self> {
         Ok(Self {
             recording: Recording::new(header).map_err(|e| Error::InvalidInput(e.to_string()))?,
             chunk_starts: Vec::new(),
@@ -25,7 +26,7 @@ impl Recorder {
         Self::new(RecordingHeader::new(layout, facecast_protocol::FPS as f64))
     }
 
-    pub fn push(&mut self, frame: Frame) -> Result<()> {
+    pub(crate) fn push(&mut self, frame: Frame) -> Result<()> {
         self.recording
             .push(frame)
             .map_err(|e| Error::InvalidInput(e.to_string()))
@@ -36,14 +37,18 @@ impl Recorder {
         self.chunk_starts.push(frame);
     }
 
+    /// First frame of every chunk marked so far, in order.
     pub fn chunk_starts(&self) -> &[u64] {
         &self.chunk_starts
     }
 
+    /// The frames recorded so far (the chunk starts are added to its metadata only by
+    /// [`Self::save`]).
     pub fn recording(&self) -> &Recording {
         &self.recording
     }
 
+    /// The recording, without the chunk starts.
     pub fn into_recording(self) -> Recording {
         self.recording
     }

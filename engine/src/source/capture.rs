@@ -8,11 +8,13 @@ use crate::audio::{sanitize, ChannelSelect};
 /// Counters shared with the callback (atomics only).
 #[derive(Debug, Default)]
 pub struct LiveCounters {
-    pub frames: AtomicU64,
+    pub(crate) frames: AtomicU64,
+    /// Frames the ring had no room for.
     pub dropped: AtomicU64,
+    /// Samples repaired: NaN, infinite or subnormal, replaced by 0.
     pub non_finite: AtomicU64,
-    pub clipped: AtomicU64,
-    pub callbacks: AtomicU64,
+    pub(crate) clipped: AtomicU64,
+    pub(crate) callbacks: AtomicU64,
     /// Set when the device reports that it is gone; the message is in [`LiveInput::failure`].
     pub lost: AtomicBool,
 }

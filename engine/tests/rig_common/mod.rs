@@ -134,24 +134,30 @@ pub fn random_params(rng: &mut ChaCha8Rng, n_expr: usize, max_jaw: f64) -> (Vec<
     (psi, jaw)
 }
 
-/// Writes `model` as the converter would (same tensor names and shapes).
+/// Writes `model` as the converter would (same tensor names, shapes and number types).
 pub fn save_model(model: &FlameModel, path: &std::path::Path) {
-    use candle_core::{Device, Tensor};
+    use safetensors::tensor::{Dtype, TensorView};
     let n = model.n_vertices();
-    let d = Device::Cpu;
-    let t = |v: &[f32], shape: &[usize]| Tensor::from_slice(v, shape, &d).unwrap();
-    let mut m = std::collections::HashMap::new();
-    m.insert("v_template", t(model.v_template(), &[n, 3]));
-    m.insert("shapedirs", t(model.shapedirs(), &[n, 3, model.n_shape()]));
-    m.insert("exprdirs", t(model.exprdirs(), &[n, 3, model.n_expr()]));
-    m.insert("posedirs", t(model.posedirs(), &[n, 3, 36]));
-    m.insert("J_regressor", t(model.j_regressor(), &[5, n]));
-    m.insert("weights", t(model.weights(), &[n, 5]));
-    let parents: Vec<i64> = model
+    let le = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+    let parents: Vec<u8> = model
         .parents()
         .iter()
-        .map(|p| p.map_or(-1, |q| q as i64))
+        .flat_map(|p| p.map_or(-1, |q| q as i64).to_le_bytes())
         .collect();
-    m.insert("parents", Tensor::from_slice(&parents, 5, &d).unwrap());
-    candle_core::safetensors::save(&m, path).unwrap();
+    let tensors: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
+        ("v_template", Dtype::F32, vec![n, 3], le(model.v_template())),
+        ("shapedirs", Dtype::F32, vec![n, 3, model.n_shape()], le(model.shapedirs())),
+        ("exprdirs", Dtype::F32, vec![n, 3, model.n_expr()], le(model.exprdirs())),
+        ("posedirs", Dtype::F32, vec![n, 3, 36], le(model.posedirs())),
+        ("J_regressor", Dtype::F32, vec![5, n], le(model.j_regressor())),
+        ("weights", Dtype::F32, vec![n, 5], le(model.weights())),
+        ("parents", Dtype::I64, vec![5], parents),
+    ];
+    let views: Vec<(&str, TensorView<'_>)> = tensors
+        .iter()
+        .map(|(name, dtype, shape, bytes)| {
+            (*name, TensorView::new(*dtype, shape.clone(), bytes).unwrap())
+        })
+        .collect();
+    safetensors::serialize_to_file(views, None, path).unwrap();
 }

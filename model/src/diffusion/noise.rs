@@ -15,6 +15,7 @@ use crate::{Error, Result};
 
 /// Supplies noise tensors in call order (x_T first, then one per step).
 pub trait NoiseSource {
+    /// The next noise tensor, of `shape`, on `dev`.
     fn sample(&mut self, shape: &[usize], dev: &Device) -> Result<Tensor>;
 }
 
@@ -29,6 +30,7 @@ pub struct GaussianNoise {
 }
 
 impl GaussianNoise {
+    /// Seeded noise with standard deviation `std`.
     pub fn new(seed: u64, std: f32) -> Self {
         Self {
             rng: ChaCha8Rng::seed_from_u64(seed),
@@ -56,6 +58,7 @@ pub struct UniformNoise {
 }
 
 impl UniformNoise {
+    /// Seeded noise on `[0, std_scale)`.
     pub fn new(seed: u64, std_scale: f32) -> Self {
         Self {
             rng: ChaCha8Rng::seed_from_u64(seed),
@@ -81,6 +84,7 @@ pub struct SymmetricUniformNoise {
 }
 
 impl SymmetricUniformNoise {
+    /// Seeded noise on `[−std_scale, std_scale)`.
     pub fn new(seed: u64, std_scale: f32) -> Self {
         Self {
             rng: ChaCha8Rng::seed_from_u64(seed),
@@ -108,6 +112,9 @@ pub struct DispNoise {
 }
 
 impl DispNoise {
+    /// Seeded noise from per-channel `mean` and `std` (`V` values each; `std` is used as a
+    /// variance, as by the authors). Errors when the lengths differ or are 0, or a variance is
+    /// negative.
     pub fn new(seed: u64, mean: Vec<f32>, std: Vec<f32>, std_scale: f32) -> Result<Self> {
         if mean.len() != std.len() || mean.is_empty() {
             return Err(Error::Config(format!(
@@ -169,12 +176,14 @@ pub struct RecordedNoise {
 }
 
 impl RecordedNoise {
+    /// Replays `tensors` in order; each must have the shape the sampler asks for.
     pub fn new(tensors: Vec<Tensor>) -> Self {
         Self {
             queue: tensors.into(),
         }
     }
 
+    /// Tensors not yet replayed (0 once a run used exactly what was recorded).
     pub fn remaining(&self) -> usize {
         self.queue.len()
     }
@@ -199,26 +208,34 @@ impl NoiseSource for RecordedNoise {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum NoiseConfig {
+    /// [`GaussianNoise`]: standard normal scaled by `std`.
     Gaussian {
+        /// Standard deviation.
         std: f32,
     },
     /// `random_Noise`
     Uniform {
+        /// Upper bound of the range.
         std_scale: f32,
     },
     /// `random_Noise_neg_one_2_pos_one`
     SymmetricUniform {
+        /// Half-width of the range.
         std_scale: f32,
     },
     /// `Disp_Noise`
     Disp {
+        /// `disp_mean.npy`: per-channel mean (`V` values).
         mean_path: std::path::PathBuf,
+        /// `disp_std.npy`: per-channel value used as a variance.
         std_path: std::path::PathBuf,
+        /// Scale of the variance.
         std_scale: f32,
     },
 }
 
 impl NoiseConfig {
+    /// The noise source this names, seeded with `seed` (reads the `Disp` files).
     pub fn build(&self, seed: u64) -> Result<Box<dyn NoiseSource>> {
         Ok(match self {
             Self::Gaussian { std } => Box::new(GaussianNoise::new(seed, *std)),

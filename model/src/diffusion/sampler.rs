@@ -13,6 +13,7 @@ use super::schedule::{space_timesteps, NoiseSchedule, Schedule};
 use crate::kernels::tensor::Values;
 use crate::{Error, Result};
 
+/// The reverse-step variance (`model_var_type` in `args.yml`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "SCREAMING_SNAKE_CASE")]
 pub enum VarianceType {
@@ -25,8 +26,11 @@ pub enum VarianceType {
 /// The diffusion parameters of a trained model (from `args.yml` or the manifest).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DiffusionConfig {
+    /// Beta schedule the model was trained with.
     pub noise_schedule: NoiseSchedule,
+    /// T, the steps of the training schedule.
     pub diffusion_steps: usize,
+    /// Variance of the reverse steps.
     pub model_var_type: VarianceType,
     /// Clamp x0 to [−1, 1] (the `_noclamp` head variant never clamps).
     pub clip_denoised: bool,
@@ -40,15 +44,26 @@ pub enum Sampling {
     Full,
     /// Ancestral sampling on a subset of the original steps (`"50"`, `"ddim25"`, `"10,20"`, …)
     /// or an explicit list.
-    Respaced { steps: StepSubset },
+    Respaced {
+        /// The original steps to run.
+        steps: StepSubset,
+    },
     /// DDIM on a subset of the original steps.
-    Ddim { steps: StepSubset, eta: f64 },
+    Ddim {
+        /// The original steps to run.
+        steps: StepSubset,
+        /// DDIM's η, in [0, 1]: 0 is deterministic, 1 the ancestral noise level.
+        eta: f64,
+    },
 }
 
+/// Which of the T original steps to run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum StepSubset {
+    /// A [`space_timesteps`] spec: `"50"`, `"10,15,20"` (counts per equal section) or `"ddimN"`.
     Spec(String),
+    /// Explicit original step indices.
     List(Vec<usize>),
 }
 
@@ -103,9 +118,9 @@ enum Method {
 pub struct StepCoefs {
     /// The index the network sees (an original step index).
     pub model_t: usize,
-    pub coef1: f32,
-    pub coef2: f32,
-    pub log_variance: f32,
+    pub(crate) coef1: f32,
+    pub(crate) coef2: f32,
+    pub(crate) log_variance: f32,
 }
 
 /// Face in-painting: x0 is replaced by `motion` where `mask` is 1 (after CFG, before the clamp).
@@ -235,18 +250,26 @@ fn check_same(what: &str, a: &Tensor, b: &Tensor) -> Result<()> {
 /// Everything one face step computes (names as in the trace fixtures).
 #[derive(Debug)]
 pub struct FaceStep {
+    /// x0 after in-painting and the clamp.
     pub pred_xstart: Tensor,
+    /// Posterior mean of x_{t−1}.
     pub mean: Tensor,
+    /// Log variance of the step's noise.
     pub log_variance: f32,
+    /// x_{t−1}: the mean plus the scaled noise (no noise at the last step).
     pub sample: Tensor,
 }
 
 /// Everything one head step computes.
 #[derive(Debug)]
 pub struct HeadStep {
+    /// x0 with the known frames overwritten, after the clamp.
     pub pred_xstart: Tensor,
+    /// Posterior mean of x_{t−1} (pose channels).
     pub mean: Tensor,
+    /// Log variance of the step's noise.
     pub log_variance: f32,
+    /// x_{t−1} before the known frames are written back (pose channels, no flag).
     pub sample_no_ip: Tensor,
     /// Next model input: sample with flag 0, known frames overwritten with flag 1.
     pub x_t_next: Tensor,
@@ -271,6 +294,8 @@ pub struct Sampler {
 }
 
 impl Sampler {
+    /// The sampler for a model trained with `cfg`, running the steps `sampling` picks. Errors on
+    /// an invalid schedule, step subset or DDIM `eta` outside [0, 1].
     pub fn new(cfg: &DiffusionConfig, sampling: &Sampling) -> Result<Self> {
         let full = Schedule::new(cfg.noise_schedule, cfg.diffusion_steps)?;
         let (schedule, timestep_map, method) = match sampling {
@@ -298,6 +323,7 @@ impl Sampler {
         })
     }
 
+    /// The schedule it runs: respaced to the chosen steps (indexed by loop index).
     pub fn schedule(&self) -> &Schedule {
         &self.schedule
     }

@@ -5,15 +5,19 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
 
+/// Beta schedule (`noise_schedule` in `args.yml`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum NoiseSchedule {
+    /// Linear betas from 1e-4 to 0.02, scaled to span the same noise at any step count as at
+    /// 1000.
     Linear,
+    /// Nichol & Dhariwal's cosine ᾱ, betas capped at 0.999.
     Cosine,
 }
 
 impl NoiseSchedule {
-    pub fn parse(name: &str) -> Result<Self> {
+    pub(crate) fn parse(name: &str) -> Result<Self> {
         match name {
             "linear" => Ok(Self::Linear),
             "cosine" => Ok(Self::Cosine),
@@ -61,25 +65,37 @@ impl NoiseSchedule {
 /// Every per-step array of the authors' `GaussianDiffusion`, in f64.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Schedule {
+    /// β_t.
     pub betas: Vec<f64>,
+    /// ᾱ_t = Π (1 − β).
     pub alphas_cumprod: Vec<f64>,
+    /// ᾱ_{t−1} (1 at t = 0).
     pub alphas_cumprod_prev: Vec<f64>,
+    /// √ᾱ_t.
     pub sqrt_alphas_cumprod: Vec<f64>,
+    /// √(1 − ᾱ_t).
     pub sqrt_one_minus_alphas_cumprod: Vec<f64>,
+    /// Variance of q(x_{t−1} | x_t, x0): β_t (1 − ᾱ_{t−1}) / (1 − ᾱ_t).
     pub posterior_variance: Vec<f64>,
+    /// Its log, with step 0 taking step 1's value (the variance there is 0).
     pub posterior_log_variance_clipped: Vec<f64>,
+    /// Posterior mean coefficient of x0: β_t √ᾱ_{t−1} / (1 − ᾱ_t).
     pub posterior_mean_coef1: Vec<f64>,
+    /// Posterior mean coefficient of x_t: (1 − ᾱ_{t−1}) √α_t / (1 − ᾱ_t).
     pub posterior_mean_coef2: Vec<f64>,
     /// FIXED_LARGE variance `[posterior_variance[1], betas[1..]]`.
     pub fixed_large_variance: Vec<f64>,
+    /// Log of `fixed_large_variance`.
     pub fixed_large_log_variance: Vec<f64>,
 }
 
 impl Schedule {
+    /// The `steps`-step schedule of `kind` (at least 2 steps).
     pub fn new(kind: NoiseSchedule, steps: usize) -> Result<Self> {
         Self::from_betas(kind.betas(steps)?)
     }
 
+    /// The tables for explicit betas (at least 2, each in (0, 1]).
     pub fn from_betas(betas: Vec<f64>) -> Result<Self> {
         let n = betas.len();
         if n < 2 {
@@ -125,10 +141,12 @@ impl Schedule {
         })
     }
 
+    /// Steps.
     pub fn len(&self) -> usize {
         self.betas.len()
     }
 
+    /// Whether it has no step (never, for a validated schedule).
     pub fn is_empty(&self) -> bool {
         self.betas.is_empty()
     }

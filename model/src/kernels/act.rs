@@ -4,7 +4,7 @@
 /// instruction set this CPU has. The baseline build is SSE2 only.
 macro_rules! dispatch {
     ($name:ident, $body:ident) => {
-        pub fn $name(x: &mut [f32]) {
+        pub(crate) fn $name(x: &mut [f32]) {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f")]
@@ -94,7 +94,7 @@ dispatch!(gelu_tanh, gelu_tanh_body);
 
 /// The activations Hugging Face configs name that facecast supports.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Activation {
+pub(crate) enum Activation {
     /// `"gelu"`: exact erf GELU.
     GeluErf,
     /// `"gelu_new"`, `"gelu_pytorch_tanh"`: the tanh approximation.

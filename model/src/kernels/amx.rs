@@ -81,7 +81,7 @@ fn round_row(src: &[f32], dst: &mut [u16]) {
     }
 }
 
-pub fn from_bf16(h: u16) -> f32 {
+pub(crate) fn from_bf16(h: u16) -> f32 {
     f32::from_bits((h as u32) << 16)
 }
 

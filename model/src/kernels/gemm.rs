@@ -8,22 +8,22 @@
 /// A read-only matrix view: element (i, j) is `data[offset + i*rs + j*cs]`.
 #[derive(Clone, Copy, Debug)]
 pub struct MatRef<'a> {
-    pub data: &'a [f32],
-    pub offset: usize,
-    pub rows: usize,
-    pub cols: usize,
-    pub rs: usize,
-    pub cs: usize,
+    pub(crate) data: &'a [f32],
+    pub(crate) offset: usize,
+    pub(crate) rows: usize,
+    pub(crate) cols: usize,
+    pub(crate) rs: usize,
+    pub(crate) cs: usize,
 }
 
 /// A mutable row-major matrix view with row stride `rs` (columns are contiguous).
 #[derive(Debug)]
 pub struct MatMut<'a> {
-    pub data: &'a mut [f32],
-    pub offset: usize,
-    pub rows: usize,
-    pub cols: usize,
-    pub rs: usize,
+    pub(crate) data: &'a mut [f32],
+    pub(crate) offset: usize,
+    pub(crate) rows: usize,
+    pub(crate) cols: usize,
+    pub(crate) rs: usize,
 }
 
 impl<'a> MatRef<'a> {
@@ -75,6 +75,7 @@ impl<'a> MatRef<'a> {
 }
 
 impl<'a> MatMut<'a> {
+    /// A contiguous row-major matrix.
     pub fn new(data: &'a mut [f32], rows: usize, cols: usize) -> Self {
         Self {
             data,
@@ -84,6 +85,7 @@ impl<'a> MatMut<'a> {
             rs: cols,
         }
     }
+    /// Rows `rs` apart from `offset`, columns contiguous.
     pub fn strided(
         data: &'a mut [f32],
         offset: usize,

@@ -32,6 +32,8 @@ enum Weights {
     Bf16(Bf16Weights),
 }
 
+/// A linear layer `y = x·wᵀ + b` whose weight is packed once for the fastest kernel this CPU has
+/// (AVX-512 panels, optionally AMX bf16 tiles; plain row-major otherwise).
 pub struct PackedLinear {
     inp: usize,
     out: usize,
@@ -55,11 +57,11 @@ impl PackedLinear {
         Self { inp, out, w, b }
     }
 
-    pub fn inp(&self) -> usize {
+    pub(crate) fn inp(&self) -> usize {
         self.inp
     }
 
-    pub fn out(&self) -> usize {
+    pub(crate) fn out(&self) -> usize {
         self.out
     }
 

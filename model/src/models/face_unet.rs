@@ -1,8 +1,8 @@
 //! 3DiFACE face motion denoiser (`unet_w_cond_mask`): predicts the clean per-vertex displacement
 //! x0 from a noisy one, the diffusion step and audio features.
 //!
-//! Layer order, the row-major audio reshape and the key names follow
-//! shared/research/3diface-official.md §3; parity is proven by tests/face_parity.rs.
+//! Layer order, the row-major audio reshape and the key names: see docs/3diface.md §2 and §5;
+//! parity is proven by tests/face_parity.rs.
 
 use std::collections::HashMap;
 
@@ -31,7 +31,9 @@ pub struct FaceUnetConfig {
     pub ch_multi: Vec<usize>,
     /// `None` = no activation layer.
     pub activation: Option<Activation>,
+    /// Normalisation after each infusion's activation; `None` = none (the official models).
     pub norm: Option<NormKind>,
+    /// Padding of every k=3 convolution.
     pub padding_type: PaddingMode,
     /// Length of the style one-hot.
     pub num_identity_classes: usize,
@@ -65,7 +67,7 @@ fn is_zero(n: &usize) -> bool {
 }
 
 impl FaceUnetConfig {
-    pub fn levels(&self) -> usize {
+    pub(crate) fn levels(&self) -> usize {
         self.ch_multi.len() - 1
     }
 
@@ -101,7 +103,7 @@ impl FaceUnetConfig {
 
     /// What the tensor shapes reveal: width, levels and their widths, identity classes,
     /// input/output sizes, audio width. Activation and norm kinds cannot be read from shapes.
-    pub fn infer_from_weights(w: &WeightMap) -> Result<InferredFace> {
+    pub(crate) fn infer_from_weights(w: &WeightMap) -> Result<InferredFace> {
         let shape = |n: &str| {
             w.shape(n).ok_or_else(|| Error::MissingTensor {
                 name: n.to_string(),
@@ -221,7 +223,7 @@ impl FaceUnetConfig {
 
 /// Face configuration values read from tensor shapes.
 #[derive(Debug, Clone, PartialEq)]
-pub struct InferredFace {
+pub(crate) struct InferredFace {
     pub ch: usize,
     pub ch_multi: Vec<usize>,
     pub in_channel: usize,
@@ -271,6 +273,7 @@ pub struct FaceUnet {
 const STYLE_EMBED: &str = "encoder.style_embed.weight";
 /// Name of the phoneme head that makes posteriors ([`FaceUnetConfig::posterior_classes`]).
 pub const POSTERIOR: &str = "audio_posterior.weight";
+/// Name of the phoneme head's bias.
 pub const POSTERIOR_BIAS: &str = "audio_posterior.bias";
 
 impl FaceUnet {
@@ -396,7 +399,7 @@ impl FaceUnet {
         })
     }
 
-    pub fn config(&self) -> &FaceUnetConfig {
+    pub(crate) fn config(&self) -> &FaceUnetConfig {
         &self.cfg
     }
 

@@ -2,9 +2,9 @@
 //! clean standardised head pose (axis-angle, 3 values) from a noisy pose plus guidance flag,
 //! the diffusion step and the face model's audio features.
 //!
-//! Differences from the face model (shared/research/3diface-official.md §4): audio is average-pooled
-//! per level (time-aligned), additive U-Net skips (the last one is the input projection taken
-//! before the time embedding), optional style, optional final activation.
+//! Differences from the face model (see docs/3diface.md §3): audio is average-pooled per level
+//! (time-aligned), additive U-Net skips (the last one is the input projection taken before the
+//! time embedding), optional style, optional final activation.
 
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
@@ -20,15 +20,21 @@ use crate::{Error, Result};
 pub struct HeadUnetConfig {
     /// 3 pose values + 1 guidance flag in the released models.
     pub in_channel: usize,
+    /// Pose values predicted (3: axis-angle).
     pub out_channel: usize,
     /// Width; must equal the face model's audio feature width.
     pub ch: usize,
     /// Any positive multipliers starting with 1 (audio channels stay `ch` at every level).
     pub ch_multi: Vec<usize>,
+    /// `None` = no activation layer.
     pub activation: Option<Activation>,
+    /// Normalisation after each infusion's activation; `None` = none.
     pub norm: Option<NormKind>,
+    /// Padding of every k=3 convolution.
     pub padding_type: PaddingMode,
+    /// Add a style map of the identity one-hot (`decoder.style_map`).
     pub use_identity: bool,
+    /// Length of the style one-hot (with `use_identity`).
     pub num_identity_classes: usize,
     /// `None`: `out_embed` is a plain Linear; otherwise `Sequential(Linear, act)`.
     #[serde(default)]
@@ -36,11 +42,11 @@ pub struct HeadUnetConfig {
 }
 
 impl HeadUnetConfig {
-    pub fn levels(&self) -> usize {
+    pub(crate) fn levels(&self) -> usize {
         self.ch_multi.len() - 1
     }
 
-    pub fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         level_widths(self.ch, &self.ch_multi)?;
         if self.in_channel == 0 || self.out_channel == 0 {
             return Err(Error::Config(
@@ -64,7 +70,7 @@ impl HeadUnetConfig {
     }
 
     /// What tensor shapes reveal about a head checkpoint.
-    pub fn infer_from_weights(w: &WeightMap) -> Result<InferredHead> {
+    pub(crate) fn infer_from_weights(w: &WeightMap) -> Result<InferredHead> {
         let shape = |n: &str| {
             w.shape(n).ok_or_else(|| Error::MissingTensor {
                 name: n.to_string(),
@@ -107,6 +113,8 @@ impl HeadUnetConfig {
         })
     }
 
+    /// Compares the configuration with what the weights' shapes reveal; a mismatch is an error
+    /// naming every field that differs.
     pub fn cross_check(&self, w: &WeightMap) -> Result<()> {
         let inf = Self::infer_from_weights(w)?;
         let mut errs = Vec::new();
@@ -172,7 +180,7 @@ impl HeadUnetConfig {
 }
 
 #[derive(Debug, Clone, PartialEq)]
-pub struct InferredHead {
+pub(crate) struct InferredHead {
     pub ch: usize,
     pub ch_multi: Vec<usize>,
     pub in_channel: usize,
@@ -193,6 +201,7 @@ pub struct HeadTrace {
     pub dec_pre_out: Option<Tensor>,
 }
 
+/// The loaded head denoiser.
 pub struct HeadUnet {
     cfg: HeadUnetConfig,
     in_embed: FrameLinear,
@@ -207,6 +216,8 @@ pub struct HeadUnet {
 }
 
 impl HeadUnet {
+    /// Builds the model from `w` (official key names). Errors on an invalid configuration or a
+    /// missing or misshapen tensor.
     pub fn load(cfg: &HeadUnetConfig, w: &WeightMap, dev: &Device) -> Result<Self> {
         cfg.validate()?;
         let ch = cfg.ch;
@@ -307,10 +318,12 @@ impl HeadUnet {
         })
     }
 
+    /// The configuration it was loaded with.
     pub fn config(&self) -> &HeadUnetConfig {
         &self.cfg
     }
 
+    /// Number of diffusion steps the positional table can index.
     pub fn max_timesteps(&self) -> usize {
         self.time.max_timesteps()
     }
@@ -327,6 +340,7 @@ impl HeadUnet {
         self.forward_impl(x_t, t, audio_feat, one_hot, None)
     }
 
+    /// [`Self::forward`], also returning intermediate tensors (for parity tests).
     pub fn forward_traced(
         &self,
         x_t: &Tensor,

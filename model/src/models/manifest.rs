@@ -17,30 +17,42 @@ use super::unet_blocks::{Activation, NormKind, PaddingMode, WeightMap};
 use crate::diffusion::{DiffusionConfig, NoiseConfig, NoiseSchedule, VarianceType};
 use crate::{Error, Result};
 
+/// The `format` field of a model manifest.
 pub const MANIFEST_FORMAT: &str = "facecast-model";
+/// The manifest version this build reads and writes.
 pub const MANIFEST_VERSION: u32 = 1;
 
+/// Which of the two 3DiFACE denoisers a model is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ModelKind {
+    /// The face motion denoiser ([`FaceUnet`]).
     Face,
+    /// The head pose denoiser ([`HeadUnet`]).
     Head,
 }
 
 /// `manifest.json` beside a converted model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelManifest {
+    /// Always [`MANIFEST_FORMAT`].
     pub format: String,
+    /// [`MANIFEST_VERSION`].
     pub version: u32,
+    /// Which denoiser; exactly the matching one of `face` and `head` is present.
     pub kind: ModelKind,
     /// Weights file, relative to the manifest.
     pub weights: String,
+    /// The face model's configuration (with [`ModelKind::Face`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub face: Option<FaceUnetConfig>,
+    /// The head model's configuration (with [`ModelKind::Head`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub head: Option<HeadUnetConfig>,
+    /// The diffusion it was trained with, when known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub diffusion: Option<DiffusionConfig>,
+    /// The noise sampler it was trained with, when known (`noise_cfg`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise: Option<NoiseConfig>,
     /// Whether the face checkpoint embeds its own wav2vec2 (`audio_encoder.*`).
@@ -52,6 +64,7 @@ pub struct ModelManifest {
 }
 
 impl ModelManifest {
+    /// Reads and checks a manifest: format, version, and the section matching `kind`.
     pub fn read(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
             path: path.to_path_buf(),
@@ -86,6 +99,7 @@ impl ModelManifest {
         }
     }
 
+    /// Writes the manifest as pretty JSON.
     pub fn write(&self, path: &Path) -> Result<()> {
         let text = serde_json::to_string_pretty(self)
             .map_err(|e| Error::Config(format!("cannot serialise manifest: {e}")))?;
@@ -121,9 +135,12 @@ impl ModelManifest {
     }
 }
 
+/// A loaded, checked denoiser of either kind.
 pub enum LoadedModel {
     // Boxed: both are several hundred bytes of layer handles.
+    /// A face model.
     Face(Box<FaceUnet>),
+    /// A head model.
     Head(Box<HeadUnet>),
 }
 
@@ -387,7 +404,7 @@ fn noise_from_args(n: &Value) -> Result<NoiseConfig> {
 
 /// What `args.yml` says about a model.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ImportedArgs {
+pub(crate) struct ImportedArgs {
     pub kind: ModelKind,
     /// `motion_model.params` as written.
     pub model_params: Value,
@@ -397,7 +414,7 @@ pub struct ImportedArgs {
 }
 
 /// Parses an `args.yml` (OmegaConf dump of the training args).
-pub fn import_args_yml(path: &Path) -> Result<ImportedArgs> {
+pub(crate) fn import_args_yml(path: &Path) -> Result<ImportedArgs> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
         path: path.to_path_buf(),
         source: e,
@@ -408,7 +425,7 @@ pub fn import_args_yml(path: &Path) -> Result<ImportedArgs> {
     })
 }
 
-pub fn parse_args_yml(text: &str) -> Result<ImportedArgs> {
+pub(crate) fn parse_args_yml(text: &str) -> Result<ImportedArgs> {
     let v: Value = serde_yaml::from_str(text)
         .map_err(|e| Error::Config(format!("args.yml is not valid YAML: {e}")))?;
     let mm = get(&v, "motion_model")

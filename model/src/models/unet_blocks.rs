@@ -40,6 +40,7 @@ pub struct WeightMap {
 }
 
 impl WeightMap {
+    /// A map over `tensors`, none of them used yet.
     pub fn new(tensors: HashMap<String, Tensor>) -> Self {
         Self {
             tensors,
@@ -47,15 +48,17 @@ impl WeightMap {
         }
     }
 
+    /// [`Self::new`] from name–tensor pairs.
     pub fn from_vec(tensors: Vec<(String, Tensor)>) -> Self {
         Self::new(tensors.into_iter().collect())
     }
 
+    /// Whether the checkpoint has a tensor of that name (does not mark it as used).
     pub fn contains(&self, name: &str) -> bool {
         self.tensors.contains_key(name)
     }
 
-    pub fn names(&self) -> impl Iterator<Item = &String> {
+    pub(crate) fn names(&self) -> impl Iterator<Item = &String> {
         self.tensors.keys()
     }
 
@@ -64,6 +67,7 @@ impl WeightMap {
         self.tensors.get(name).map(|t| t.dims().to_vec())
     }
 
+    /// Every tensor by name (does not mark any as used).
     pub fn tensors(&self) -> &HashMap<String, Tensor> {
         &self.tensors
     }
@@ -127,14 +131,18 @@ impl WeightMap {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Activation {
+    /// `relu`.
     Relu,
+    /// `leakyrelu`: negative slope 0.01.
     Leakyrelu,
+    /// `swish`: SiLU, `x·σ(x)`.
     Swish,
+    /// `sigmoid`.
     Sigmoid,
 }
 
 impl Activation {
-    pub fn parse(name: Option<&str>) -> Result<Option<Self>> {
+    pub(crate) fn parse(name: Option<&str>) -> Result<Option<Self>> {
         match name {
             None => Ok(None),
             Some(s) => match s {
@@ -150,7 +158,7 @@ impl Activation {
         }
     }
 
-    pub fn forward(self, x: &Tensor) -> Result<Tensor> {
+    pub(crate) fn forward(self, x: &Tensor) -> Result<Tensor> {
         Ok(match self {
             Self::Relu => x.relu()?,
             Self::Leakyrelu => candle_nn::ops::leaky_relu(x, 0.01)?,
@@ -160,7 +168,7 @@ impl Activation {
     }
 }
 
-pub fn apply_act(act: Option<Activation>, x: Tensor) -> Result<Tensor> {
+pub(crate) fn apply_act(act: Option<Activation>, x: Tensor) -> Result<Tensor> {
     match act {
         Some(a) => a.forward(&x),
         None => Ok(x),
@@ -191,7 +199,7 @@ pub enum NormKind {
 }
 
 impl NormKind {
-    pub fn parse(name: Option<&str>) -> Result<Option<Self>> {
+    pub(crate) fn parse(name: Option<&str>) -> Result<Option<Self>> {
         match name {
             None => Ok(None),
             Some(s) => match s {
@@ -216,7 +224,7 @@ impl NormKind {
 }
 
 /// A loaded norm layer for `(B, C, T)` inputs (inference mode).
-pub enum Norm {
+pub(crate) enum Norm {
     /// Eval-mode batch norm folded to `x * scale + shift` per channel.
     Batch {
         scale: Tensor,
@@ -324,9 +332,13 @@ fn normalize_last(x: &Tensor, eps: f64) -> Result<Tensor> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PaddingMode {
+    /// `zeros`: zero padding.
     Zeros,
+    /// `reflect`: mirrored about the edge frame (needs at least 2 frames).
     Reflect,
+    /// `replicate`: the edge frame repeated.
     Replicate,
+    /// `circular`: wrapped around from the other end.
     Circular,
 }
 
@@ -339,7 +351,7 @@ impl PaddingMode {
         }
     }
 
-    pub fn parse(name: &str) -> Result<Self> {
+    pub(crate) fn parse(name: &str) -> Result<Self> {
         match name {
             "zeros" => Ok(Self::Zeros),
             "reflect" => Ok(Self::Reflect),
@@ -377,7 +389,7 @@ fn pad1(x: &Tensor, mode: PaddingMode) -> Result<Tensor> {
 }
 
 /// Conv1d with kernel 1, 2 (stride 2) or 3 (padding 1 in the configured mode).
-pub struct Conv1d {
+pub(crate) struct Conv1d {
     weight: Tensor,
     bias: Tensor,
     kernel: usize,
@@ -460,7 +472,7 @@ impl Conv1d {
 }
 
 /// ConvTranspose1d(k=2, s=2, p=0): doubles the time axis. Weight layout `[in, out, 2]`.
-pub struct ConvTranspose1d {
+pub(crate) struct ConvTranspose1d {
     weight: Tensor,
     bias: Tensor,
 }
@@ -502,7 +514,7 @@ impl ConvTranspose1d {
 
 /// `Downsample_without_norm` / `Upsample_without_norm`: a stride-2 (transposed) conv, act,
 /// a k=3 conv, act. Keys `mle_layer.0` and `mle_layer.2` (`.1` without activation).
-pub struct ResampleBlock {
+pub(crate) struct ResampleBlock {
     first: Resample,
     second: Conv1d,
     act: Option<Activation>,
@@ -566,7 +578,7 @@ impl ResampleBlock {
 
 /// Infusion block: `Conv1d(k=3)` on the channel concatenation of motion and condition, then
 /// activation, then norm (in this order). `prefix` names the Sequential (`….0` is the conv).
-pub struct Infusion {
+pub(crate) struct Infusion {
     conv: Conv1d,
     act: Option<Activation>,
     norm: Option<Norm>,
@@ -611,7 +623,7 @@ impl Infusion {
 }
 
 /// `TimestepEmbedder`: `pe[t]` → Linear → SiLU → Linear, returned as `(B, C, 1)`.
-pub struct TimeEmbedding {
+pub(crate) struct TimeEmbedding {
     pe: Tensor,
     l1: candle_nn::Linear,
     l2: candle_nn::Linear,
@@ -679,7 +691,7 @@ pub struct FrameLinear {
 }
 
 impl FrameLinear {
-    pub fn load(
+    pub(crate) fn load(
         prefix: &str,
         c_in: usize,
         c_out: usize,
@@ -746,7 +758,7 @@ impl FrameLinear {
         })
     }
 
-    pub fn device(&self) -> &Device {
+    pub(crate) fn device(&self) -> &Device {
         self.weight_t.device()
     }
 
@@ -756,6 +768,7 @@ impl FrameLinear {
         self.packed.as_mut().is_some_and(PackedLinear::use_bf16)
     }
 
+    /// Output width (0 for a malformed weight).
     pub fn out_dim(&self) -> usize {
         self.weight_t.dim(1).unwrap_or(0)
     }

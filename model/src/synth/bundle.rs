@@ -24,13 +24,16 @@ use serde::{Deserialize, Serialize};
 use crate::diffusion::Sampling;
 use crate::{Error, Result};
 
+/// The `format` field of a model bundle.
 pub const BUNDLE_FORMAT: &str = "facecast-holistic";
+/// The bundle version this build reads and writes.
 pub const BUNDLE_VERSION: u32 = 1;
 /// Longest `stream_window` a bundle may ask for (10 s at 30 fps).
 pub const MAX_STREAM_WINDOW: usize = 300;
 
 /// The authors' HDTF head-pose statistics: model space = (pose − mean) / std.
 pub const HDTF_HEAD_MEAN: [f32; 3] = [-0.058_550_13, -0.002_828_8, -0.019_640_26];
+/// Standard deviation of the same statistics (see [`HDTF_HEAD_MEAN`]).
 pub const HDTF_HEAD_STD: [f32; 3] = [0.110_848_34, 0.102_251_39, 0.087_793_55];
 
 fn default_identity() -> usize {
@@ -40,10 +43,14 @@ fn default_guidance() -> f64 {
     0.5
 }
 
+/// `bundle.json`: the files and defaults of a holistic model (face, optional head, audio
+/// encoder).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Bundle {
+    /// Always [`BUNDLE_FORMAT`].
     pub format: String,
+    /// [`BUNDLE_VERSION`].
     pub version: u32,
     /// Face model manifest, relative to this file.
     pub face: PathBuf,
@@ -58,8 +65,11 @@ pub struct Bundle {
     /// Head model manifest (FLAME neck axis-angle), relative to this file.
     #[serde(default)]
     pub head: Option<PathBuf>,
+    /// Mean of the head model's standardised pose (with `head`; [`HDTF_HEAD_MEAN`] for the
+    /// official head).
     #[serde(default)]
     pub head_mean: Option<[f32; 3]>,
+    /// Its standard deviation (with `head`; [`HDTF_HEAD_STD`] for the official head).
     #[serde(default)]
     pub head_std: Option<[f32; 3]>,
     /// Default speaking style (identity class).
@@ -89,6 +99,8 @@ pub struct Bundle {
 }
 
 impl Bundle {
+    /// Reads and checks a bundle: format and version, `head` with its statistics, the stream
+    /// window's range and the offline steps.
     pub fn read(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
             path: path.into(),
@@ -138,6 +150,7 @@ impl Bundle {
         Ok(b)
     }
 
+    /// Writes the bundle as pretty JSON.
     pub fn write(&self, path: &Path) -> Result<()> {
         let text = serde_json::to_string_pretty(self)
             .map_err(|e| Error::Config(format!("cannot serialise the bundle: {e}")))?;

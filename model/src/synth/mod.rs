@@ -25,9 +25,11 @@ pub use bundle::Bundle;
 /// What the user chooses per run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SynthOptions {
+    /// Which diffusion steps to run.
     pub sampling: Sampling,
     /// Classifier-free guidance scale s: `uncond + s·(cond − uncond)`; 1 = conditional only.
     pub guidance: f64,
+    /// Seed of the diffusion noise (per-window seeds derive from it when streaming).
     pub seed: u64,
     /// Speaking style (identity class of the face model).
     pub identity: usize,
@@ -220,7 +222,7 @@ impl Holistic {
         self.layout.clone()
     }
 
-    pub fn options(&self) -> &SynthOptions {
+    pub(crate) fn options(&self) -> &SynthOptions {
         &self.opts
     }
 
@@ -239,7 +241,7 @@ impl Holistic {
         self.stream_window
     }
 
-    pub fn wav2vec2(&self) -> &Wav2Vec2Model {
+    pub(crate) fn wav2vec2(&self) -> &Wav2Vec2Model {
         &self.face.w2v
     }
 

@@ -28,15 +28,20 @@ impl Default for RenderOptions {
 /// What to keep when editing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Part {
+    /// The chosen frames of the face (the head is kept whole).
     Face,
+    /// The chosen frames of the head (the face is kept whole).
     Head,
+    /// The chosen frames of both.
     Both,
 }
 
 /// Which frames of an existing animation to keep, per part.
 #[derive(Debug, Clone)]
 pub struct Keep {
+    /// Per frame, whether the face keeps its existing values (in-painted, not re-sampled).
     pub face: Vec<bool>,
+    /// Per frame, whether the head keeps its existing pose.
     pub head: Vec<bool>,
 }
 

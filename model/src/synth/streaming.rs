@@ -43,6 +43,8 @@ pub struct StageTimes {
     pub motion_s: f64,
 }
 
+/// The holistic model as a [`WindowModel`]: Wav2Vec2 features computed incrementally as audio
+/// arrives, then the face and head diffusion over each window with its context frames kept.
 pub struct StreamingSynth {
     synth: Holistic,
     feat_opts: FeatureOptions,
@@ -61,6 +63,7 @@ pub struct StreamingSynth {
 }
 
 impl StreamingSynth {
+    /// Wraps `synth` for streaming, at frame 0.
     pub fn new(synth: Holistic, feat_opts: FeatureOptions) -> Result<Self> {
         let stream = Self::new_stream(&synth, &feat_opts)?;
         Ok(Self {
@@ -90,6 +93,7 @@ impl StreamingSynth {
         )
     }
 
+    /// The wrapped model.
     pub fn synth(&self) -> &Holistic {
         &self.synth
     }

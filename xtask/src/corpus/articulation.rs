@@ -6,9 +6,9 @@
 //! spread their rounding far ahead (anticipatory rounding). Bilabials (p, b, m) then get an
 //! explicit closure on the frames they cover, because no blend may leave them open.
 
-use super::audio::FPS;
 use super::phonemes::{Phoneme, Segment};
 use super::styles::Style;
+use facecast_protocol::clock::FPS;
 
 /// Articulator channels blended by dominance.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -460,7 +460,7 @@ pub fn animate(segments: &[Segment], style: &Style, var: &Variation, frames: usi
     let width_scale = var.tempo / style.sharpness;
     let mut out = Vec::with_capacity(frames);
     for k in 0..frames {
-        let t = k as f64 / FPS;
+        let t = k as f64 / f64::from(FPS);
         let mut num = [0.0f64; NCH];
         let mut den = [0.0f64; NCH];
         // Only units within reach matter (dominance < e^-8 beyond 0.5 s).
@@ -553,11 +553,11 @@ fn close_bilabials(frames: &mut [Mouth], segments: &[Segment], style: &Style, wi
         return;
     }
     let mut c: Vec<f64> = (0..frames.len())
-        .map(|k| closure(k as f64 / FPS, &bilabials, width_scale))
+        .map(|k| closure(k as f64 / f64::from(FPS), &bilabials, width_scale))
         .collect();
     // A p/b/m shorter than a frame may hold no frame time: its nearest frame closes fully.
     for &(s, e) in &bilabials {
-        let k = ((0.5 * (s + e)) * FPS).round() as usize;
+        let k = ((0.5 * (s + e)) * f64::from(FPS)).round() as usize;
         if let Some(x) = c.get_mut(k.min(frames.len() - 1)) {
             *x = 1.0;
         }

@@ -4,12 +4,9 @@
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
+use facecast_protocol::clock::{FPS, SAMPLE_RATE};
+use facecast_protocol::dataset::frames_for_samples;
 use rubato::{FftFixedIn, Resampler};
-
-/// Sample rate of every corpus clip.
-pub const SAMPLE_RATE: u32 = 16_000;
-/// Motion frame rate (frame k is at k / FPS seconds).
-pub const FPS: f64 = 30.0;
 
 /// Reads a WAV file of any integer or float format as mono f32 in [-1, 1] (channels averaged).
 pub fn read_wav_mono(path: &Path) -> Result<(Vec<f32>, u32)> {
@@ -102,14 +99,6 @@ pub fn resample(input: &[f32], from: u32, to: u32) -> Result<Vec<f32>> {
     Ok(out.split_off(delay))
 }
 
-/// Number of motion frames for a clip of `samples` samples: frames k with k/30 s inside the audio.
-pub fn frame_count(samples: usize) -> usize {
-    if samples == 0 {
-        return 0;
-    }
-    ((samples - 1) as f64 * FPS / f64::from(SAMPLE_RATE)).floor() as usize + 1
-}
-
 /// Per-frame prosody on the 30 fps grid.
 #[derive(Clone, Debug)]
 pub struct Prosody {
@@ -121,7 +110,7 @@ pub struct Prosody {
 
 /// Energy and F0 of a 16 kHz clip at every motion frame.
 pub fn prosody(samples: &[f32]) -> Prosody {
-    let n = frame_count(samples.len());
+    let n = frames_for_samples(samples.len());
     let sr = f64::from(SAMPLE_RATE);
     let half = (0.020 * sr) as usize;
     let mut energy_db = Vec::with_capacity(n);
@@ -133,7 +122,7 @@ pub fn prosody(samples: &[f32]) -> Prosody {
         20.0 * rms.max(1e-9).log10()
     };
     for k in 0..n {
-        let c = (k as f64 / FPS * sr) as usize;
+        let c = (k as f64 / f64::from(FPS) * sr) as usize;
         let a = c.saturating_sub(half);
         let b = (c + half).min(samples.len());
         let e = if b > a {
@@ -265,10 +254,10 @@ mod tests {
 
     #[test]
     fn frame_grid_covers_the_audio() {
-        assert_eq!(frame_count(0), 0);
-        assert_eq!(frame_count(1), 1);
-        assert_eq!(frame_count(16000), 30);
-        assert_eq!(frame_count(16001), 31);
+        assert_eq!(frames_for_samples(0), 0);
+        assert_eq!(frames_for_samples(1), 1);
+        assert_eq!(frames_for_samples(16000), 30);
+        assert_eq!(frames_for_samples(16001), 31);
     }
 
     #[test]

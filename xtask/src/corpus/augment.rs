@@ -6,7 +6,9 @@
 use rustfft::{num_complex::Complex, FftPlanner};
 use serde::{Deserialize, Serialize};
 
-use super::audio::{speech_rms, SAMPLE_RATE};
+use facecast_protocol::clock::SAMPLE_RATE;
+
+use super::audio::speech_rms;
 use super::rng::Rng;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

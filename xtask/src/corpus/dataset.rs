@@ -10,11 +10,16 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{anyhow, bail, Context, Result};
+use facecast_protocol::clock::{FPS, SAMPLE_RATE};
+use facecast_protocol::dataset::{
+    self as format, audio_path, frames_for_samples, motion_path, phonemes_path, PhonemeEntry,
+    PhonemeFile, Split, MANIFEST_FILE, MANIFEST_FORMAT, MANIFEST_VERSION, PHONEMES_FORMAT,
+    PHONEMES_VERSION,
+};
 use facecast_protocol::{GroupKind, Recording};
-use serde::{Deserialize, Serialize};
 
 use super::articulation::{self, lip_gap, Variation, CLOSED_GAP};
-use super::audio::{self, FPS, SAMPLE_RATE};
+use super::audio;
 use super::augment::{self, Augmentation};
 use super::espeak::{self, Synthesis};
 use super::festival;
@@ -26,12 +31,6 @@ use super::styles::{self, Style};
 use super::text;
 use super::voices::{self, Voice};
 use super::CorpusArgs;
-
-/// Value of the manifest's `format` field.
-pub const MANIFEST_FORMAT: &str = "facecast-dataset";
-/// Value of a phoneme file's `format` field.
-pub const PHONEMES_FORMAT: &str = "facecast-phonemes";
-pub const VERSION: u32 = 1;
 
 /// Speech level of every clean clip: RMS over speech, dBFS.
 const SPEECH_LEVEL_DB: f64 = -23.0;
@@ -47,28 +46,6 @@ const SALT_CLIP: u64 = 4;
 /// The warp draws have their own stream, so `--warp` leaves every other clip and variant as it was.
 const SALT_WARP: u64 = 5;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Split {
-    Train,
-    Validation,
-    /// Held-out sentences, training voices.
-    Test,
-    /// Held-out sentences spoken by held-out voices.
-    TestVoice,
-}
-
-impl Split {
-    pub fn name(self) -> &'static str {
-        match self {
-            Split::Train => "train",
-            Split::Validation => "validation",
-            Split::Test => "test",
-            Split::TestVoice => "test_voice",
-        }
-    }
-}
-
 /// One clip to make.
 #[derive(Clone, Debug)]
 struct Plan {
@@ -81,63 +58,10 @@ struct Plan {
     split: Split,
 }
 
-/// One manifest entry. Augmented variants share their source clip's motion and phoneme files.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct ClipEntry {
-    pub id: String,
-    pub split: Split,
-    /// Sentence index (clips of one sentence are always in one sentence split).
-    pub sentence: usize,
-    pub text: String,
-    /// Speaker identity, e.g. `espeak:en-gb-scotland+f3`.
-    pub voice: String,
-    /// Speaker identity plus this clip's rate and pitch.
-    pub voice_params: Voice,
-    /// Style id 0–7: the identity class.
-    pub style: usize,
-    pub duration_s: f64,
-    pub frames: usize,
-    /// Paths relative to the manifest.
-    pub audio: String,
-    pub motion: String,
-    pub phonemes: String,
-    /// For augmented variants: what was done, and the clean clip it was made from.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub augmentation: Option<Augmentation>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub source: Option<String>,
-}
-
-/// The per-clip phoneme timing file.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct PhonemeFile {
-    pub format: String,
-    pub version: u32,
-    pub clip: String,
-    pub text: String,
-    pub voice: String,
-    /// Where the timings come from.
-    pub source: String,
-    pub duration_s: f64,
-    /// The synthesizer's own end of speech (last event / last segment end); equals the audio
-    /// length within the stated tolerance, which is what makes these timings exact.
-    pub last_event_end_s: f64,
-    pub phonemes: Vec<Segment>,
-}
-
-#[derive(Serialize)]
-struct Manifest<'a> {
-    format: &'static str,
-    version: u32,
-    sample_rate: u32,
-    fps: f64,
-    layout: facecast_protocol::Layout,
-    styles: Vec<Style>,
-    held_out_voices: &'a [String],
-    splits: BTreeMap<&'static str, usize>,
-    generator: serde_json::Value,
-    clips: &'a [ClipEntry],
-}
+/// One manifest entry as the corpus writes it: typed voice parameters and augmentations.
+pub type ClipEntry = format::ClipEntry<Voice, Augmentation>;
+/// The manifest as the corpus writes it.
+type Manifest = format::Manifest<Style, Voice, Augmentation>;
 
 /// Running statistics of the checks.
 #[derive(Default, Clone, Debug)]
@@ -275,16 +199,17 @@ fn check_clip(rec: &Recording, segments: &[Segment]) -> Result<Stats> {
     let mouths: Vec<articulation::Mouth> =
         frames.iter().map(motion::mouth_of).collect::<Result<_>>()?;
     let closed = |k: usize| mouths.get(k).is_some_and(|m| lip_gap(m) < CLOSED_GAP);
+    let fps = f64::from(FPS);
     for seg in segments {
         if seg.phoneme.is_bilabial() {
             s.bilabials += 1;
-            let a = ((seg.start * FPS).ceil() as i64 - 1).max(0) as usize;
-            let b = (((seg.end * FPS).floor() as i64) + 1).max(0) as usize;
+            let a = ((seg.start * fps).ceil() as i64 - 1).max(0) as usize;
+            let b = (((seg.end * fps).floor() as i64) + 1).max(0) as usize;
             if (a..=b.min(n.saturating_sub(1))).any(closed) {
                 s.bilabials_closed += 1;
             }
-            let mut k = (seg.start * FPS).ceil() as usize;
-            while (k as f64) / FPS <= seg.end && k < n {
+            let mut k = (seg.start * fps).ceil() as usize;
+            while (k as f64) / fps <= seg.end && k < n {
                 s.bilabial_frames += 1;
                 if closed(k) {
                     s.bilabial_frames_closed += 1;
@@ -292,7 +217,7 @@ fn check_clip(rec: &Recording, segments: &[Segment]) -> Result<Stats> {
                 k += 1;
             }
         } else if seg.phoneme.is_vowel() && seg.end - seg.start > 0.05 {
-            let k = (0.5 * (seg.start + seg.end) * FPS).round() as usize;
+            let k = (0.5 * (seg.start + seg.end) * fps).round() as usize;
             if k < n {
                 s.vowel_frames += 1;
                 if !closed(k) {
@@ -478,7 +403,7 @@ fn make_clip(
 
     let mut rng = Rng::derive(args.seed, SALT_CLIP, plan.index as u64);
     let style = &styles::all()[plan.style];
-    let frames = audio::frame_count(samples.len());
+    let frames = frames_for_samples(samples.len());
     let variation = Variation {
         openness: rng.range(0.9, 1.1),
         rounding: rng.range(0.9, 1.1),
@@ -501,25 +426,25 @@ fn make_clip(
     );
     let rec = motion::recording(&mouth, &head.neck, &head.brow, meta)?;
 
-    let wav_rel = format!("clips/{}.wav", plan.id);
-    let motion_rel = format!("clips/{}.motion.json", plan.id);
-    let phon_rel = format!("clips/{}.phonemes.json", plan.id);
+    let wav_rel = audio_path(&plan.id);
+    let motion_rel = motion_path(&plan.id);
+    let phon_rel = phonemes_path(&plan.id);
     audio::write_wav(&out.join(&wav_rel), &samples, SAMPLE_RATE)?;
     rec.save(&out.join(&motion_rel))
         .map_err(|e| anyhow!("writing {motion_rel}: {e}"))?;
     let pf = PhonemeFile {
         format: PHONEMES_FORMAT.into(),
-        version: VERSION,
-        clip: plan.id.clone(),
-        text: plan.text.clone(),
-        voice: plan.voice.id(),
-        source: match engine {
+        version: PHONEMES_VERSION,
+        clip: Some(plan.id.clone()),
+        text: Some(plan.text.clone()),
+        voice: Some(plan.voice.id()),
+        source: Some(match engine {
             "espeak-ng" => "espeak-ng phoneme events (libespeak-ng espeak_SetSynthCallback, espeakEVENT_PHONEME sample positions)".into(),
             _ => "festival Segment relation of the synthesised utterance (item end times)".into(),
-        },
-        duration_s: duration,
-        last_event_end_s: synth.last_event_end,
-        phonemes: segments.clone(),
+        }),
+        duration_s: Some(duration),
+        last_event_end_s: Some(synth.last_event_end),
+        phonemes: segments.iter().map(phoneme_entry).collect(),
     };
     std::fs::write(out.join(&phon_rel), serde_json::to_string_pretty(&pf)?)
         .with_context(|| format!("writing {phon_rel}"))?;
@@ -559,16 +484,16 @@ fn make_clip(
     let entry = ClipEntry {
         id: plan.id.clone(),
         split: plan.split,
-        sentence: plan.sentence,
-        text: plan.text.clone(),
-        voice: plan.voice.id(),
-        voice_params: plan.voice.clone(),
+        sentence: Some(plan.sentence),
+        text: Some(plan.text.clone()),
+        voice: Some(plan.voice.id()),
+        voice_params: Some(plan.voice.clone()),
         style: plan.style,
-        duration_s: duration,
-        frames,
+        duration_s: Some(duration),
+        frames: Some(frames),
         audio: wav_rel,
         motion: motion_rel,
-        phonemes: phon_rel,
+        phonemes: Some(phon_rel),
         augmentation: None,
         source: None,
     };
@@ -584,7 +509,7 @@ fn make_clip(
         for kind in rotation.chain(&warps) {
             let (y, applied) = augment::apply(&samples, kind, &mut rng);
             let id = format!("{}-{}", plan.id, applied.tag());
-            let rel = format!("clips/{id}.wav");
+            let rel = audio_path(&id);
             audio::write_wav(&out.join(&rel), &y, SAMPLE_RATE)?;
             entries.push(ClipEntry {
                 id,
@@ -600,7 +525,7 @@ fn make_clip(
             let aug = Augmentation::Noise { snr_db, pink: 0.5 };
             let (y, applied) = augment::apply(&samples, &aug, &mut rng);
             let id = format!("{}-{}", plan.id, applied.tag());
-            let rel = format!("clips/{id}.wav");
+            let rel = audio_path(&id);
             audio::write_wav(&out.join(&rel), &y, SAMPLE_RATE)?;
             entries.push(ClipEntry {
                 id,
@@ -614,6 +539,17 @@ fn make_clip(
     Ok((entries, stats))
 }
 
+/// A timeline segment as the phoneme file stores it: the phoneme by name, the synthesizer's
+/// own symbol next to it.
+fn phoneme_entry(seg: &Segment) -> PhonemeEntry {
+    PhonemeEntry {
+        phoneme: seg.phoneme.name().into(),
+        source: Some(seg.source.clone()),
+        start: seg.start,
+        end: seg.end,
+    }
+}
+
 enum Work {
     Espeak(usize),
     Festival(Vec<usize>),
@@ -623,7 +559,7 @@ enum Work {
 pub fn build(args: &CorpusArgs) -> Result<String> {
     let started = Instant::now();
     let out = &args.out;
-    if out.join("manifest.json").exists() && !args.overwrite {
+    if out.join(MANIFEST_FILE).exists() && !args.overwrite {
         bail!(
             "{} already holds a corpus (manifest.json); pass --overwrite to replace it",
             out.display()
@@ -771,21 +707,21 @@ pub fn build(args: &CorpusArgs) -> Result<String> {
         clips.extend(entries);
         stats.merge(&s);
     }
-    let mut splits: BTreeMap<&'static str, usize> = BTreeMap::new();
+    let mut splits: BTreeMap<String, usize> = BTreeMap::new();
     for c in &clips {
-        *splits.entry(c.split.name()).or_default() += 1;
+        *splits.entry(c.split.name().to_string()).or_default() += 1;
     }
     let elapsed = started.elapsed().as_secs_f64();
     let manifest = Manifest {
-        format: MANIFEST_FORMAT,
-        version: VERSION,
+        format: MANIFEST_FORMAT.into(),
+        version: MANIFEST_VERSION,
         sample_rate: SAMPLE_RATE,
-        fps: FPS,
+        fps: f64::from(FPS),
         layout: motion::layout()?,
         styles: styles::all().to_vec(),
-        held_out_voices: &args.held_out,
+        held_out_voices: args.held_out.clone(),
         splits,
-        generator: serde_json::json!({
+        generator: Some(serde_json::json!({
             "tool": "cargo xtask corpus",
             "seed": args.seed,
             "sentences": args.sentences,
@@ -796,13 +732,13 @@ pub fn build(args: &CorpusArgs) -> Result<String> {
             "jaw_rad_per_open": JAW_RAD_PER_OPEN,
             "closed_lip_gap": CLOSED_GAP,
             "seconds": elapsed,
-        }),
-        clips: &clips,
+        })),
+        clips,
     };
-    let manifest_path = out.join("manifest.json");
+    let manifest_path = out.join(MANIFEST_FILE);
     std::fs::write(&manifest_path, serde_json::to_string_pretty(&manifest)?)
         .with_context(|| format!("writing {}", manifest_path.display()))?;
-    summary(&stats, &clips, elapsed, out)
+    summary(&stats, &manifest.clips, elapsed, out)
 }
 
 fn summary(s: &Stats, clips: &[ClipEntry], elapsed: f64, out: &Path) -> Result<String> {
@@ -811,7 +747,7 @@ fn summary(s: &Stats, clips: &[ClipEntry], elapsed: f64, out: &Path) -> Result<S
     for c in clips {
         let e = by_split.entry(c.split.name()).or_default();
         e.0 += 1;
-        e.1 += c.duration_s;
+        e.1 += c.duration_s.unwrap_or(0.0);
     }
     writeln!(r, "corpus written to {}", out.display())?;
     writeln!(
@@ -1052,4 +988,107 @@ mod tests {
         assert_eq!((s.bilabials, s.bilabials_closed), (1, 1));
         assert!((s.jaw_xy / s.jaw_xx - JAW_RAD_PER_OPEN).abs() < 1e-6);
     }
+
+    /// The manifest and phoneme file JSON, field for field and byte for byte as the corpus wrote
+    /// them before the format moved to `facecast_protocol::dataset` (captured from that code).
+    #[test]
+    fn written_json_is_unchanged() {
+        let clean = ClipEntry {
+            id: "s0002-train".into(),
+            split: Split::Train,
+            sentence: Some(2),
+            text: Some("Bob may pay.".into()),
+            voice: Some("espeak:en+f3".into()),
+            voice_params: Some(Voice::Espeak {
+                name: "en+f3".into(),
+                rate: 171,
+                pitch: 44,
+                range: 60,
+            }),
+            style: 3,
+            duration_s: Some(2.54),
+            frames: Some(77),
+            audio: audio_path("s0002-train"),
+            motion: motion_path("s0002-train"),
+            phonemes: Some(phonemes_path("s0002-train")),
+            augmentation: None,
+            source: None,
+        };
+        let aug = ClipEntry {
+            id: "s0002-train-noise24".into(),
+            audio: audio_path("s0002-train-noise24"),
+            augmentation: Some(Augmentation::Noise {
+                snr_db: 24.0,
+                pink: 0.31,
+            }),
+            source: Some("s0002-train".into()),
+            ..clean.clone()
+        };
+        let fest = ClipEntry {
+            id: "s0003-test_voice".into(),
+            split: Split::TestVoice,
+            voice_params: Some(Voice::Festival {
+                name: "kal_diphone".into(),
+                stretch: 1.1,
+                f0_mean: 105.0,
+                f0_std: 14.5,
+                semitones: -1.0,
+            }),
+            ..clean.clone()
+        };
+        let clips = vec![clean, aug, fest];
+        let mut splits: BTreeMap<String, usize> = BTreeMap::new();
+        for c in &clips {
+            *splits.entry(c.split.name().to_string()).or_default() += 1;
+        }
+        let manifest = Manifest {
+            format: MANIFEST_FORMAT.into(),
+            version: MANIFEST_VERSION,
+            sample_rate: SAMPLE_RATE,
+            fps: f64::from(FPS),
+            layout: motion::layout().unwrap(),
+            styles: styles::all()[..2].to_vec(),
+            held_out_voices: vec![
+                "festival:ked_diphone".to_string(),
+                "espeak:en-gb-x-gbcwmd".to_string(),
+            ],
+            splits,
+            generator: Some(serde_json::json!({
+                "tool": "cargo xtask corpus",
+                "seed": 7,
+                "closed_lip_gap": CLOSED_GAP,
+                "seconds": 1.25,
+            })),
+            clips,
+        };
+        assert_eq!(serde_json::to_string(&manifest).unwrap(), MANIFEST_JSON);
+        let seg = |phoneme, source: &str, start, end| Segment {
+            phoneme,
+            source: source.into(),
+            start,
+            end,
+        };
+        let pf = PhonemeFile {
+            format: PHONEMES_FORMAT.into(),
+            version: PHONEMES_VERSION,
+            clip: Some("s0002-train".into()),
+            text: Some("Bob may pay.".into()),
+            voice: Some("espeak:en+f3".into()),
+            source: Some("espeak-ng phoneme events".into()),
+            duration_s: Some(2.54),
+            last_event_end_s: Some(2.5399375),
+            phonemes: [
+                seg(Phoneme::SIL, "(lead)", 0.0, 0.048),
+                seg(Phoneme::P, "p", 0.048, 0.086),
+                seg(Phoneme::SIL, "", 0.086, 2.54),
+            ]
+            .iter()
+            .map(phoneme_entry)
+            .collect(),
+        };
+        assert_eq!(serde_json::to_string(&pf).unwrap(), PHONEMES_JSON);
+    }
+
+    const MANIFEST_JSON: &str = r#"{"format":"facecast-dataset","version":1,"sample_rate":16000,"fps":30.0,"layout":{"groups":[{"kind":"neck"},{"kind":"jaw"},{"kind":"arkit"}]},"styles":[{"id":0,"name":"neutral","openness":1.0,"smile_bias":0.0,"sharpness":1.0,"rounding":1.0,"press":0.4,"bilabial_jaw":0.06,"asymmetry":0.0,"head_gain":1.0,"brow_gain":0.6},{"id":1,"name":"wide","openness":1.45,"smile_bias":0.05,"sharpness":1.1,"rounding":0.9,"press":0.35,"bilabial_jaw":0.09,"asymmetry":0.0,"head_gain":1.15,"brow_gain":0.9}],"held_out_voices":["festival:ked_diphone","espeak:en-gb-x-gbcwmd"],"splits":{"test_voice":1,"train":2},"generator":{"closed_lip_gap":0.02,"seconds":1.25,"seed":7,"tool":"cargo xtask corpus"},"clips":[{"id":"s0002-train","split":"train","sentence":2,"text":"Bob may pay.","voice":"espeak:en+f3","voice_params":{"engine":"espeak","name":"en+f3","rate":171,"pitch":44,"range":60},"style":3,"duration_s":2.54,"frames":77,"audio":"clips/s0002-train.wav","motion":"clips/s0002-train.motion.json","phonemes":"clips/s0002-train.phonemes.json"},{"id":"s0002-train-noise24","split":"train","sentence":2,"text":"Bob may pay.","voice":"espeak:en+f3","voice_params":{"engine":"espeak","name":"en+f3","rate":171,"pitch":44,"range":60},"style":3,"duration_s":2.54,"frames":77,"audio":"clips/s0002-train-noise24.wav","motion":"clips/s0002-train.motion.json","phonemes":"clips/s0002-train.phonemes.json","augmentation":{"kind":"noise","snr_db":24.0,"pink":0.31},"source":"s0002-train"},{"id":"s0003-test_voice","split":"test_voice","sentence":2,"text":"Bob may pay.","voice":"espeak:en+f3","voice_params":{"engine":"festival","name":"kal_diphone","stretch":1.1,"f0_mean":105.0,"f0_std":14.5,"semitones":-1.0},"style":3,"duration_s":2.54,"frames":77,"audio":"clips/s0002-train.wav","motion":"clips/s0002-train.motion.json","phonemes":"clips/s0002-train.phonemes.json"}]}"#;
+    const PHONEMES_JSON: &str = r#"{"format":"facecast-phonemes","version":1,"clip":"s0002-train","text":"Bob may pay.","voice":"espeak:en+f3","source":"espeak-ng phoneme events","duration_s":2.54,"last_event_end_s":2.5399375,"phonemes":[{"phoneme":"SIL","source":"(lead)","start":0.0,"end":0.048},{"phoneme":"P","source":"p","start":0.048,"end":0.086},{"phoneme":"SIL","source":"","start":0.086,"end":2.54}]}"#;
 }

@@ -4,7 +4,9 @@
 //! and random variation. Each axis is scaled to the style's share of the corpus target
 //! (std ≈ 0.1 rad).
 
-use super::audio::{Prosody, FPS};
+use facecast_protocol::clock::FPS;
+
+use super::audio::Prosody;
 use super::rng::Rng;
 use super::styles::Style;
 
@@ -52,7 +54,7 @@ fn smooth(x: &[f64], radius: usize) -> Vec<f64> {
 
 /// Two passes of a one-pole low-pass, forward and backward (zero phase), cutoff ≈ `hz`.
 fn lowpass(x: &mut [f64], hz: f64) {
-    let a = (-std::f64::consts::TAU * hz / FPS).exp();
+    let a = (-std::f64::consts::TAU * hz / f64::from(FPS)).exp();
     for _ in 0..2 {
         let mut y = x.first().copied().unwrap_or(0.0);
         for v in x.iter_mut() {
@@ -147,7 +149,7 @@ pub fn animate(p: &Prosody, style: &Style, rng: &mut Rng) -> Head {
     let ends = phrase_ends(p);
     let mut axes = [vec![0.0f64; n], vec![0.0f64; n], vec![0.0f64; n]];
     let mut brow = vec![0.0f64; n];
-    let t = |k: usize| k as f64 / FPS;
+    let t = |k: usize| k as f64 / f64::from(FPS);
 
     // Nods lead the accent slightly (head motion anticipates stress by ~50–100 ms), with a
     // small turn and tilt that go with them.
@@ -225,7 +227,7 @@ pub fn animate(p: &Prosody, style: &Style, rng: &mut Rng) -> Head {
             for &(f, ph, a) in &waves {
                 *v += a * (std::f64::consts::TAU * f * t(i) + ph).sin();
             }
-            ou += -ou / (0.6 * FPS) + noise * rng.normal();
+            ou += -ou / (0.6 * f64::from(FPS)) + noise * rng.normal();
             *v += ou;
         }
         lowpass(axis, 4.0);

@@ -8,7 +8,7 @@ use anyhow::{anyhow, Result};
 use facecast_protocol::{arkit_index, Frame, Group, GroupKind, Layout, Recording, RecordingHeader};
 
 use super::articulation::Mouth;
-use super::audio::{FPS, SAMPLE_RATE};
+use facecast_protocol::clock::{FPS, SAMPLE_RATE};
 
 /// FLAME jaw pitch (radians) at jawOpen = 1. About 17°: a wide-open speaking jaw.
 pub const JAW_RAD_PER_OPEN: f64 = 0.3;
@@ -112,15 +112,15 @@ pub fn recording(
         ));
     }
     let layout = Arc::new(layout()?);
-    let mut header = RecordingHeader::new((*layout).clone(), FPS);
+    let mut header = RecordingHeader::new((*layout).clone(), f64::from(FPS));
     header.sample_rate = Some(SAMPLE_RATE);
     header.metadata = metadata;
     let mut rec = Recording::new(header).map_err(|e| anyhow!("{e}"))?;
     let ch = Channels::new()?;
     let layout = rec.layout().clone();
     for (k, ((m, n), &b)) in mouth.iter().zip(neck).zip(brow).enumerate() {
-        let mut f =
-            Frame::zeros(layout.clone(), k as u64, k as f64 / FPS).map_err(|e| anyhow!("{e}"))?;
+        let mut f = Frame::zeros(layout.clone(), k as u64, k as f64 / f64::from(FPS))
+            .map_err(|e| anyhow!("{e}"))?;
         f.set_group(GroupKind::Arkit, &arkit(&ch, m, b))
             .map_err(|e| anyhow!("{e}"))?;
         let jaw = [(JAW_RAD_PER_OPEN * m.jaw_open) as f32, 0.0, 0.0];

@@ -23,6 +23,7 @@ use std::process::Command;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use facecast_protocol::dataset::{Manifest, PhonemeFile, Split, MANIFEST_FILE};
 use facecast_protocol::{Layout, LipChannels, Recording, CLOSED_LIP_GAP};
 use serde_json::{json, Value};
 
@@ -38,9 +39,9 @@ pub struct EvalArgs {
     /// Dataset folder (DATASET.md).
     #[arg(long)]
     pub data: PathBuf,
-    /// Split to evaluate.
+    /// Split to evaluate (train, validation, test, test_voice).
     #[arg(long, default_value = "test")]
-    pub split: String,
+    pub split: Split,
     /// Diffusion steps passed to `facecast render --steps`.
     #[arg(long, default_value = "50")]
     pub steps: String,
@@ -180,24 +181,21 @@ struct Clip {
     wav: PathBuf,
     motion: PathBuf,
     phonemes: Option<PathBuf>,
-    style: Option<usize>,
+    style: usize,
 }
 
-fn clips(data: &Path, split: &str) -> Result<Vec<Clip>> {
-    let m: Value = serde_json::from_str(&std::fs::read_to_string(data.join("manifest.json"))?)
+fn clips(data: &Path, split: Split) -> Result<Vec<Clip>> {
+    let m: Manifest = serde_json::from_str(&std::fs::read_to_string(data.join(MANIFEST_FILE))?)
         .context("reading the dataset manifest")?;
-    let list = m["clips"].as_array().context("manifest has no clips")?;
-    Ok(list
-        .iter()
-        .filter(|c| c["split"] == split && c.get("augmentation").is_none())
-        .filter_map(|c| {
-            Some(Clip {
-                id: c["id"].as_str()?.to_string(),
-                wav: data.join(c["audio"].as_str()?),
-                motion: data.join(c["motion"].as_str()?),
-                phonemes: c["phonemes"].as_str().map(|p| data.join(p)),
-                style: c["style"].as_u64().map(|s| s as usize),
-            })
+    Ok(m.clips
+        .into_iter()
+        .filter(|c| c.split == split && !c.is_augmented())
+        .map(|c| Clip {
+            wav: data.join(&c.audio),
+            motion: data.join(&c.motion),
+            phonemes: c.phonemes.as_ref().map(|p| data.join(p)),
+            style: c.style,
+            id: c.id,
         })
         .collect())
 }
@@ -290,18 +288,14 @@ fn load_target(c: &Clip, fixed_identity: Option<usize>) -> Result<Target> {
     let neck = neck_track(&tl, &rows).with_context(|| format!("target of {}", c.id))?;
     let mut bilabials = Vec::new();
     if let Some(pp) = &c.phonemes {
-        let v: Value = serde_json::from_str(
+        let f: PhonemeFile = serde_json::from_str(
             &std::fs::read_to_string(pp).with_context(|| format!("reading {}", pp.display()))?,
         )
         .with_context(|| format!("parsing {}", pp.display()))?;
-        for ph in v["phonemes"].as_array().into_iter().flatten() {
-            let name = ph["phoneme"].as_str().unwrap_or("");
-            if !matches!(name, "P" | "B" | "M") {
-                continue;
+        for ph in f.phonemes {
+            if matches!(ph.phoneme.as_str(), "P" | "B" | "M") {
+                bilabials.push((ph.start, ph.end));
             }
-            let s = ph["start"].as_f64().unwrap_or(0.0);
-            let e = ph["end"].as_f64().unwrap_or(0.0);
-            bilabials.push((s, e));
         }
     }
     Ok(Target {
@@ -311,7 +305,7 @@ fn load_target(c: &Clip, fixed_identity: Option<usize>) -> Result<Target> {
         ch,
         neck,
         bilabials,
-        identity: fixed_identity.or(c.style),
+        identity: Some(fixed_identity.unwrap_or(c.style)),
     })
 }
 
@@ -503,7 +497,7 @@ fn neck_std(tracks: &[Vec<[f64; 3]>]) -> f64 {
 
 fn energy_fit(data: &Path) -> Result<EnergyFit> {
     // Least squares jawOpen ≈ α·rms + β on the clean train clips.
-    let train = clips(data, "train")?;
+    let train = clips(data, Split::Train)?;
     let (mut sx, mut sy, mut sxx, mut sxy, mut n) = (0f64, 0f64, 0f64, 0f64, 0f64);
     for c in train.iter().take(200) {
         let (lay, rows) = load(&c.motion)?;
@@ -768,7 +762,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let started = std::time::Instant::now();
     let fit = energy_fit(&a.data)?;
 
-    let mut list = clips(&a.data, &a.split)?;
+    let mut list = clips(&a.data, a.split)?;
     if list.is_empty() {
         bail!("the split `{}` has no clips", a.split);
     }

@@ -45,26 +45,44 @@ use crate::{Error, Result};
 #[derive(Clone, Debug, Deserialize)]
 #[serde(default)]
 pub struct Wav2Vec2Config {
+    /// `"wav2vec2"` (anything else is rejected; absent is accepted).
     pub model_type: Option<String>,
+    /// Transformer width (768 for base).
     pub hidden_size: usize,
+    /// Transformer layers.
     pub num_hidden_layers: usize,
+    /// Attention heads per layer (must divide `hidden_size`).
     pub num_attention_heads: usize,
+    /// Width of each layer's feed-forward block.
     pub intermediate_size: usize,
+    /// Activation of the feed-forward blocks (an HF `ACT2FN` name).
     pub hidden_act: String,
+    /// Activation after each CNN layer.
     pub feat_extract_activation: String,
     /// `"group"`: GroupNorm(C, C) after the first conv only; `"layer"`: LayerNorm over
     /// channels after every conv.
     pub feat_extract_norm: String,
+    /// Output channels of each CNN layer.
     pub conv_dim: Vec<usize>,
+    /// Kernel of each CNN layer, samples or frames.
     pub conv_kernel: Vec<usize>,
+    /// Stride of each CNN layer.
     pub conv_stride: Vec<usize>,
+    /// Whether the CNN convolutions have biases.
     pub conv_bias: bool,
+    /// CNN layers; when given, must equal `conv_dim.len()`.
     pub num_feat_extract_layers: Option<usize>,
+    /// Kernel of the positional convolution.
     pub num_conv_pos_embeddings: usize,
+    /// Groups of the positional convolution (must divide `hidden_size`).
     pub num_conv_pos_embedding_groups: usize,
+    /// Pre-norm transformer layers (the "stable" large models) instead of post-norm.
     pub do_stable_layer_norm: bool,
+    /// Epsilon of every LayerNorm.
     pub layer_norm_eps: f64,
+    /// Adapter layers after the encoder: not supported, must be false.
     pub add_adapter: bool,
+    /// Read but unused: only HF's classification heads use it, not `Wav2Vec2Model`.
     pub use_weighted_layer_sum: bool,
 }
 
@@ -97,7 +115,9 @@ impl Default for Wav2Vec2Config {
 /// Which normalisation the CNN feature encoder uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FeatExtractNorm {
+    /// GroupNorm(C, C) after the first conv only (`"group"`, the base models).
     Group,
+    /// LayerNorm over channels after every conv (`"layer"`).
     Layer,
 }
 
@@ -128,6 +148,7 @@ impl Wav2Vec2Config {
         Ok(cfg)
     }
 
+    /// `feat_extract_norm` parsed; errors on any other value.
     pub fn norm(&self) -> Result<FeatExtractNorm> {
         match self.feat_extract_norm.as_str() {
             "group" => Ok(FeatExtractNorm::Group),
@@ -138,7 +159,7 @@ impl Wav2Vec2Config {
         }
     }
 
-    pub fn head_dim(&self) -> usize {
+    pub(crate) fn head_dim(&self) -> usize {
         self.hidden_size / self.num_attention_heads.max(1)
     }
 
@@ -439,6 +460,7 @@ impl Wav2Vec2Model {
         true
     }
 
+    /// The configuration it was loaded with.
     pub fn config(&self) -> &Wav2Vec2Config {
         &self.cfg
     }

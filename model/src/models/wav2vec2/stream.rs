@@ -30,15 +30,20 @@ pub enum FrameRate {
     Cnn,
     /// Video frames at `fps` (3DiFACE: 30), linearly interpolated from the CNN frames at the
     /// fixed positions `k · (SAMPLE_RATE / stride) / fps`.
-    Video { fps: usize },
+    Video {
+        /// Output frames per second.
+        fps: usize,
+    },
 }
 
+/// How a [`Wav2Vec2Stream`] windows and paces its output.
 #[derive(Clone, Debug)]
 pub struct StreamConfig {
     /// Transformer window length in output frames.
     pub window: usize,
     /// Output frames between two windows.
     pub hop: usize,
+    /// Rate of the output frames.
     pub rate: FrameRate,
     /// Span of the running statistics (first GroupNorm and input normalisation), in
     /// seconds; `None` = all audio so far.
@@ -77,10 +82,13 @@ pub struct StreamWindow {
 pub struct StreamStep {
     /// Global index of the first new CNN frame, and the new frames `[n, conv_dim[-1]]`.
     pub cnn_first: usize,
+    /// The new CNN frames, `[n, conv_dim[-1]]` row-major.
     pub cnn: Vec<f32>,
     /// Global index of the first new output-rate frame, and those frames.
     pub frames_first: usize,
+    /// The new output-rate frames (CNN features at the stream's rate), row-major.
     pub frames: Vec<f32>,
+    /// Transformer windows completed by this push, in order.
     pub windows: Vec<StreamWindow>,
 }
 
@@ -112,6 +120,8 @@ pub struct Wav2Vec2Stream {
 }
 
 impl Wav2Vec2Stream {
+    /// A stream for `model` at frame 0. Errors on a zero window, hop or fps, or a non-positive
+    /// statistics span.
     pub fn new(model: &Wav2Vec2Model, cfg: StreamConfig) -> Result<Self> {
         if cfg.window == 0 || cfg.hop == 0 {
             return Err(Error::InvalidInput(format!(
