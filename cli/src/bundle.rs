@@ -5,12 +5,12 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use facecast_protocol::{Group, Layout};
 use facecast_model::models::manifest::{ModelKind, ModelManifest};
 use facecast_model::synth::bundle::{
     Bundle, BUNDLE_FORMAT, BUNDLE_VERSION, HDTF_HEAD_MEAN, HDTF_HEAD_STD,
 };
 use facecast_model::synth::{Holistic, SynthOptions};
+use facecast_protocol::{Group, Layout};
 
 #[derive(Args, Debug)]
 pub struct BundleArgs {

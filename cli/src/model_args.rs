@@ -83,16 +83,16 @@ impl ModelArgs {
 
     /// The diffusion steps: `--steps`, else `preset_steps` (streaming), else the bundle's
     /// `offline_steps`, else `full`.
-    fn sampling(&self, bundle: &Bundle, preset_steps: Option<&str>) -> Result<Sampling> {
+    fn sampling(&self, bundle: &Bundle, preset_steps: Option<usize>) -> Result<Sampling> {
         Ok(match (&self.steps, preset_steps) {
             (Some(s), _) => Sampling::parse(s, self.eta).context("--steps")?,
-            (None, Some(s)) => Sampling::parse(s, self.eta)?,
+            (None, Some(n)) => Sampling::respaced(n),
             (None, None) => bundle.offline_sampling(self.eta)?,
         })
     }
 
     /// Loads the model, with the steps of [`Self::sampling`].
-    pub fn load(&self, preset_steps: Option<&str>) -> Result<Holistic> {
+    pub fn load(&self, preset_steps: Option<usize>) -> Result<Holistic> {
         let path = self.bundle_path()?;
         let bundle = Bundle::read(&path)?;
         let opts = SynthOptions {
@@ -131,18 +131,16 @@ mod tests {
             "audio_encoder": "w.json", "face_layout": {"groups": [{"kind": "jaw"}]}}"#;
         let mut bundle: Bundle = serde_json::from_str(text).unwrap();
         let args = |a: &[&str]| Cli::parse_from([&["t"], a].concat()).m;
-        let respaced = |s: &str| Sampling::Respaced {
-            steps: facecast_model::diffusion::StepSubset::Spec(s.into()),
-        };
+        let respaced = Sampling::respaced;
         let none = args(&[]);
         assert_eq!(none.sampling(&bundle, None).unwrap(), Sampling::Full);
-        assert_eq!(none.sampling(&bundle, Some("10")).unwrap(), respaced("10"));
+        assert_eq!(none.sampling(&bundle, Some(10)).unwrap(), respaced(10));
         bundle.offline_steps = Some("50".into());
-        assert_eq!(none.sampling(&bundle, None).unwrap(), respaced("50"));
-        assert_eq!(none.sampling(&bundle, Some("10")).unwrap(), respaced("10"));
+        assert_eq!(none.sampling(&bundle, None).unwrap(), respaced(50));
+        assert_eq!(none.sampling(&bundle, Some(10)).unwrap(), respaced(10));
         let flag = args(&["--steps", "full"]);
         assert_eq!(flag.sampling(&bundle, None).unwrap(), Sampling::Full);
-        assert_eq!(flag.sampling(&bundle, Some("10")).unwrap(), Sampling::Full);
+        assert_eq!(flag.sampling(&bundle, Some(10)).unwrap(), Sampling::Full);
         let e = args(&["--steps", "fast"])
             .sampling(&bundle, None)
             .unwrap_err();

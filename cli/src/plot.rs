@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use facecast_protocol::{GroupKind, Recording};
 use facecast_engine::metrics::seam_ratio;
+use facecast_protocol::{GroupKind, Recording};
 use plotters::prelude::*;
 
 #[derive(Args, Debug)]

@@ -4,10 +4,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use facecast_protocol::{Frame, ModelIdentity, Recording, RecordingHeader};
 use facecast_engine::audio::{load_for_model, ChannelSelect};
 use facecast_model::synth::render::{render, window_starts, Keep, Part, RenderOptions};
 use facecast_model::synth::Holistic;
+use facecast_protocol::{Frame, ModelIdentity, Recording, RecordingHeader};
 
 use crate::model_args::ModelArgs;
 

@@ -6,7 +6,6 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use facecast_protocol::{Layout, Recording};
 use facecast_engine::rig::blinks::{BlinkConfig, GazeConfig};
 use facecast_engine::rig::flame_fit::{FitBase, FitConfig};
 use facecast_engine::rig::flame_model::FlameModel;
@@ -15,6 +14,7 @@ use facecast_engine::rig::retarget_fit::{fit_map, Examples};
 use facecast_engine::rig::smoothing::SmoothingConfig;
 use facecast_engine::rig::{apply_to_recording, AdapterChain, FlameSpec, RigConfig};
 use facecast_model::synth::Bundle;
+use facecast_protocol::{Layout, Recording};
 
 /// Rig adapters between the models and the sinks (all off by default).
 #[derive(Args, Debug, Clone, Default)]

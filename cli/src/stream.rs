@@ -8,7 +8,6 @@ use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use facecast_protocol::osc::{OscConfig, Profile};
 use facecast_engine::audio::live::{self, LiveOptions};
 use facecast_engine::audio::{read_wav, to_mono, ChannelSelect};
 use facecast_engine::run::{self, add_send_report, Fixed, Runner, StreamOptions, StreamStats};
@@ -18,6 +17,7 @@ use facecast_engine::source::ring::RingSource;
 use facecast_engine::source::Source;
 use facecast_engine::{Preset, Scheduler, WindowModel, WindowPlan, CROSSFADE_FRAMES};
 use facecast_model::synth::streaming::{FeatureOptions, StreamingSynth};
+use facecast_protocol::osc::{OscConfig, Profile};
 
 use crate::model_args::ModelArgs;
 
@@ -174,7 +174,7 @@ fn run_engine<S: Source>(
     stop: &AtomicBool,
 ) -> Result<StreamStats> {
     let preset: Preset = o.preset.parse()?;
-    let synth = m.load(Some(&preset.steps().to_string()))?;
+    let synth = m.load(Some(preset.steps()))?;
     let model = StreamingSynth::new(
         synth,
         FeatureOptions {

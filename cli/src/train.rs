@@ -9,6 +9,11 @@ use facecast_train::diffusion_train::{
     finetune, train_model, Encoder, FinetuneConfig, TrainConfig,
 };
 
+/// Channel multipliers as the options write them (`1,2`).
+fn multipliers(m: &[usize]) -> String {
+    m.iter().map(usize::to_string).collect::<Vec<_>>().join(",")
+}
+
 fn parse_multi(what: &str, s: &str) -> Result<Vec<usize>> {
     s.split(',')
         .map(|p| {
@@ -19,6 +24,7 @@ fn parse_multi(what: &str, s: &str) -> Result<Vec<usize>> {
         .collect()
 }
 
+/// Every default below is `TrainConfig::default()`'s: training's defaults are defined once.
 #[derive(Args, Debug)]
 pub struct TrainArgs {
     /// Dataset folder (manifest.json, clips/; see DATASET.md).
@@ -28,35 +34,35 @@ pub struct TrainArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Face training steps.
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = TrainConfig::default().face_steps)]
     pub steps: usize,
     /// Head training steps (default: half the face steps; 0 = no head model).
     #[arg(long)]
     pub head_steps: Option<usize>,
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = TrainConfig::default().batch)]
     pub batch: usize,
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = TrainConfig::default().lr)]
     pub lr: f64,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = TrainConfig::default().seed)]
     pub seed: u64,
     /// Frozen audio encoder folder (config.json + model.safetensors, Hugging Face names).
     /// Without it a small seeded random Wav2Vec2 is used.
     #[arg(long)]
     pub encoder: Option<PathBuf>,
     /// Denoiser width (face and head; the head reads the face's `ch`-wide features).
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = TrainConfig::default().ch)]
     pub ch: usize,
-    /// Face channel multipliers, `1,2` (must be 1,2,4,…).
-    #[arg(long, default_value = "1,2")]
+    /// Face channel multipliers, e.g. `1,2` (must be 1,2,4,…).
+    #[arg(long, default_value_t = multipliers(&TrainConfig::default().ch_multi))]
     pub ch_multi: String,
-    /// Head channel multipliers, `1,2`.
-    #[arg(long, default_value = "1,2")]
+    /// Head channel multipliers, e.g. `1,2`.
+    #[arg(long, default_value_t = multipliers(&TrainConfig::default().head_ch_multi))]
     pub head_ch_multi: String,
     /// Diffusion steps T (cosine schedule).
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = TrainConfig::default().diffusion_steps)]
     pub diffusion_steps: usize,
     /// Face window, frames (the longest, with --window-min).
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = TrainConfig::default().window)]
     pub window: usize,
     /// Shortest face window, frames: each step draws its window length from WINDOW-MIN to
     /// WINDOW (facecast's option; the official face's output depends on the window length, and
@@ -64,19 +70,19 @@ pub struct TrainArgs {
     #[arg(long)]
     pub window_min: Option<usize>,
     /// Head window, frames.
-    #[arg(long, default_value_t = 60)]
+    #[arg(long, default_value_t = TrainConfig::default().head_window)]
     pub head_window: usize,
     /// Write a checkpoint every N steps.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = TrainConfig::default().checkpoint_every)]
     pub checkpoint_every: usize,
     /// Validation loss every N steps.
-    #[arg(long, default_value_t = 250)]
+    #[arg(long, default_value_t = TrainConfig::default().val_every)]
     pub val_every: usize,
     /// Leave out the augmented variants of the train clips.
     #[arg(long)]
     pub no_augmented: bool,
     /// Use only the first N clean train clips (and their variants); 0 = all.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = TrainConfig::default().max_clips)]
     pub max_clips: usize,
     /// Give the face the style one-hot at its input too (facecast's extension; the official
     /// model adds it only before the output layer, where a style can offset the motion but not
@@ -95,18 +101,18 @@ pub struct TrainArgs {
     /// With --audio-posteriors: on a share of the face's training samples, divide the posterior
     /// logits by a temperature drawn from 1 to MAX, so the face also learns to follow the less
     /// certain posteriors of unheard voices (facecast's extension; 1 = off).
-    #[arg(long, value_name = "MAX", default_value_t = 1.0)]
+    #[arg(long, value_name = "MAX", default_value_t = TrainConfig::default().posterior_tempering)]
     pub posterior_tempering: f64,
     /// Share of the face's training samples that --posterior-tempering tempers.
-    #[arg(long, value_name = "P", default_value_t = 0.5)]
+    #[arg(long, value_name = "P", default_value_t = TrainConfig::default().posterior_tempering_share)]
     pub posterior_tempering_share: f64,
     /// Weight of the face's x0 loss at frames where the target's lips are closed, against 1
     /// elsewhere (facecast's extension; 1 = the paper's plain mean).
-    #[arg(long, value_name = "W", default_value_t = 1.0)]
+    #[arg(long, value_name = "W", default_value_t = TrainConfig::default().closure_weight)]
     pub closure_weight: f64,
     /// Keep an exponential moving average of the weights with this decay (e.g. 0.999, about
     /// the last 1000 steps) and write it as the model; validation reads it too (0 = off).
-    #[arg(long, value_name = "DECAY", default_value_t = 0.0)]
+    #[arg(long, value_name = "DECAY", default_value_t = TrainConfig::default().ema_decay)]
     pub ema: f64,
     /// The head's own --ema decay (default: the same as --ema; 0 = the head's last weights).
     #[arg(long, value_name = "DECAY")]
@@ -116,19 +122,9 @@ pub struct TrainArgs {
     pub resume: bool,
 }
 
-pub fn run_train(a: TrainArgs) -> Result<()> {
-    let encoder = match &a.encoder {
-        Some(d) => Encoder::from_dir(d)
-            .with_context(|| format!("loading the audio encoder from {}", d.display()))?,
-        None => {
-            eprintln!(
-                "no --encoder: using a seeded random small Wav2Vec2 (seed {})",
-                a.seed
-            );
-            Encoder::random(a.seed)?
-        }
-    };
-    let cfg = TrainConfig {
+/// The training configuration the options describe.
+fn config(a: &TrainArgs) -> Result<TrainConfig> {
+    Ok(TrainConfig {
         seed: a.seed,
         face_steps: a.steps,
         head_steps: a.head_steps.unwrap_or(a.steps / 2),
@@ -154,7 +150,22 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         ema_decay: a.ema,
         head_ema_decay: a.head_ema,
         ..TrainConfig::default()
+    })
+}
+
+pub fn run_train(a: TrainArgs) -> Result<()> {
+    let encoder = match &a.encoder {
+        Some(d) => Encoder::from_dir(d)
+            .with_context(|| format!("loading the audio encoder from {}", d.display()))?,
+        None => {
+            eprintln!(
+                "no --encoder: using a seeded random small Wav2Vec2 (seed {})",
+                a.seed
+            );
+            Encoder::random(a.seed)?
+        }
     };
+    let cfg = config(&a)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let p = train_model(&a.data, &a.out, &encoder, &cfg, a.resume, &mut |l| {
         eprintln!("{l}")
@@ -175,18 +186,18 @@ pub struct FinetuneArgs {
     /// Folder for the personalised model.
     #[arg(long)]
     pub out: PathBuf,
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = FinetuneConfig::default().steps)]
     pub steps: usize,
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = FinetuneConfig::default().batch)]
     pub batch: usize,
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = FinetuneConfig::default().lr)]
     pub lr: f64,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = FinetuneConfig::default().seed)]
     pub seed: u64,
     /// Identity slot trained for the target (the authors personalise into slot 2).
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = FinetuneConfig::default().identity)]
     pub identity: usize,
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = FinetuneConfig::default().window)]
     pub window: usize,
 }
 
@@ -198,12 +209,42 @@ pub fn run_finetune(a: FinetuneArgs) -> Result<()> {
         seed: a.seed,
         identity: a.identity,
         window: a.window,
-        vel_weight: 10.0,
-        cond_drop: 0.1,
+        ..FinetuneConfig::default()
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let p = finetune(&a.model, &a.data, &a.out, &fc, &mut |l| eprintln!("{l}"))
         .with_context(|| format!("personalising {}", a.model.display()))?;
     println!("{}", p.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Train {
+        #[command(flatten)]
+        a: TrainArgs,
+    }
+
+    #[derive(Parser)]
+    struct Finetune {
+        #[command(flatten)]
+        a: FinetuneArgs,
+    }
+
+    #[test]
+    fn the_options_default_to_the_training_crates_defaults() {
+        let a = Train::parse_from(["t", "--data", "d", "--out", "o"]).a;
+        let json = |c: &TrainConfig| serde_json::to_value(c).unwrap();
+        assert_eq!(json(&config(&a).unwrap()), json(&TrainConfig::default()));
+        let f = Finetune::parse_from(["t", "--model", "m", "--data", "d", "--out", "o"]).a;
+        let d = FinetuneConfig::default();
+        assert_eq!(
+            (f.steps, f.batch, f.lr, f.seed, f.identity, f.window),
+            (d.steps, d.batch, d.lr, d.seed, d.identity, d.window)
+        );
+    }
 }

@@ -7,9 +7,9 @@ mod rig_common;
 use std::process::Command;
 use std::sync::Arc;
 
-use facecast_protocol::{Frame, Group, GroupKind, Layout, Recording, RecordingHeader};
 use facecast_engine::rig::retarget::{builtin_map, LinearMap, MapFile};
 use facecast_engine::rig::retarget_fit::{fit_map, Examples};
+use facecast_protocol::{Frame, Group, GroupKind, Layout, Recording, RecordingHeader};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -10,12 +10,12 @@ mod rig_common;
 use std::sync::Arc;
 use std::time::Instant;
 
-use facecast_protocol::{Frame, Group, Layout};
 use facecast_engine::rig::blinks::{BlinkConfig, GazeConfig};
 use facecast_engine::rig::flame_fit::{FitBase, FitConfig, FlameFit};
 use facecast_engine::rig::retarget::{LinearMap, MapFile, MAP_FORMAT};
 use facecast_engine::rig::smoothing::SmoothingConfig;
 use facecast_engine::rig::{AdapterChain, RigConfig};
+use facecast_protocol::{Frame, Group, Layout};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 

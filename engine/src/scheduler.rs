@@ -210,8 +210,7 @@ impl<M: WindowModel> Scheduler<M> {
 
     /// Frames whose audio has fully arrived but that are not yet committed.
     pub fn backlog_frames(&self) -> u64 {
-        (self.total_samples * FPS as u64 / SAMPLE_RATE as u64)
-            .saturating_sub(self.emitted)
+        (self.total_samples * FPS as u64 / SAMPLE_RATE as u64).saturating_sub(self.emitted)
     }
 
     /// Changes the geometry between windows (adaptation). The new window must fit the model.

@@ -3,11 +3,11 @@
 
 use std::sync::Arc;
 
-use facecast_protocol::{arkit_index, Frame, Group, GroupKind, Layout};
 use facecast_engine::rig::blinks::{BlinkConfig, GazeConfig};
 use facecast_engine::rig::retarget::builtin_map;
 use facecast_engine::rig::smoothing::{one_euro_signal, OneEuro, SmoothingConfig};
 use facecast_engine::rig::{AdapterChain, RigConfig};
+use facecast_protocol::{arkit_index, Frame, Group, GroupKind, Layout};
 
 /// The default model's layout: jaw + ARKit-52 + neck; a speech-like jawOpen.
 fn default_model_frames(n: usize) -> (Arc<Layout>, Vec<Frame>) {

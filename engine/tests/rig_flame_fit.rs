@@ -5,9 +5,9 @@ mod rig_common;
 
 use std::sync::Arc;
 
-use facecast_protocol::{Frame, Group, GroupKind, Layout};
 use facecast_engine::rig::flame_fit::{FitBase, FitConfig, FlameFit};
 use facecast_engine::rig::{AdapterChain, FlameSpec, RigConfig};
+use facecast_protocol::{Frame, Group, GroupKind, Layout};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 

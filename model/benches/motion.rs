@@ -228,39 +228,39 @@ fn main() {
         (
             "respaced 50",
             Sampling::Respaced {
-                steps: StepSubset::Spec("50".into()),
+                steps: StepSubset::Count(50),
             },
         ),
         (
             "respaced 25",
             Sampling::Respaced {
-                steps: StepSubset::Spec("25".into()),
+                steps: StepSubset::Count(25),
             },
         ),
         (
             "respaced 10",
             Sampling::Respaced {
-                steps: StepSubset::Spec("10".into()),
+                steps: StepSubset::Count(10),
             },
         ),
         (
             "DDIM 50 (eta 0)",
             Sampling::Ddim {
-                steps: StepSubset::Spec("ddim50".into()),
+                steps: StepSubset::DdimStride(50),
                 eta: 0.0,
             },
         ),
         (
             "DDIM 25 (eta 0)",
             Sampling::Ddim {
-                steps: StepSubset::Spec("ddim25".into()),
+                steps: StepSubset::DdimStride(25),
                 eta: 0.0,
             },
         ),
         (
             "DDIM 10 (eta 0)",
             Sampling::Ddim {
-                steps: StepSubset::Spec("ddim10".into()),
+                steps: StepSubset::DdimStride(10),
                 eta: 0.0,
             },
         ),

@@ -15,27 +15,27 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
 use candle_core::Tensor;
-use facecast_protocol::layout::{Group, Layout};
-use facecast_protocol::osc::{OscConfig, Profile};
 use facecast_engine::audio::{load_for_model, ChannelSelect};
-use facecast_model::diffusion::{Sampling, StepSubset};
 use facecast_engine::metrics::seam_ratio;
 use facecast_engine::run::{add_send_report, run_to_end, Runner, StreamOptions, StreamStats};
+use facecast_engine::sink::osc::{OscDestination, OscSender};
+use facecast_engine::sink::recorder::Recorder;
 use facecast_engine::source::ring::RingSource;
 use facecast_engine::{Preset, Scheduler, WindowModel, WindowPlan, CROSSFADE_FRAMES};
+use facecast_model::diffusion::Sampling;
 use facecast_model::models::manifest::convert_checkpoint;
 use facecast_model::models::random_unet::{
     official_size_face_config, official_size_head_config, random_face_checkpoint,
     random_head_checkpoint,
 };
 use facecast_model::models::wav2vec2::{random_checkpoint, Wav2Vec2Config};
-use facecast_engine::sink::osc::{OscDestination, OscSender};
-use facecast_engine::sink::recorder::Recorder;
 use facecast_model::synth::bundle::{
     Bundle, BUNDLE_FORMAT, BUNDLE_VERSION, HDTF_HEAD_MEAN, HDTF_HEAD_STD,
 };
 use facecast_model::synth::streaming::{FeatureOptions, StageTimes, StreamingSynth};
 use facecast_model::synth::{Holistic, SynthOptions};
+use facecast_protocol::layout::{Group, Layout};
+use facecast_protocol::osc::{OscConfig, Profile};
 
 const DIFFUSION: &str = "diffusion:\n  target: diffusion.motiondiffuse_w_cust_noise_losses.GaussianDiffusion\n  params:\n    noise_schedule: cosine\n    diffusion_steps: 500\n    model_mean_type: START_X\n    model_var_type: FIXED_SMALL\n";
 
@@ -120,9 +120,7 @@ fn stream(
     let b = Bundle::read(bundle).unwrap();
     let steps = preset.steps();
     let opts = SynthOptions {
-        sampling: Sampling::Respaced {
-            steps: StepSubset::Spec(steps.to_string()),
-        },
+        sampling: Sampling::respaced(steps),
         guidance: b.guidance,
         seed: 10,
         identity: b.identity,

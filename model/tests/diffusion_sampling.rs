@@ -29,7 +29,7 @@ fn values(t: &Tensor) -> Vec<f32> {
 #[test]
 fn ddim_eta_one_equals_the_ancestral_step() {
     let dev = Device::Cpu;
-    let steps = StepSubset::Spec("25".into());
+    let steps = StepSubset::Count(25);
     let anc = Sampler::new(
         &cfg(500, true),
         &Sampling::Respaced {
@@ -62,7 +62,7 @@ fn ddim_eta_zero_is_deterministic_and_respects_noise_count() {
     let s = Sampler::new(
         &cfg(100, true),
         &Sampling::Ddim {
-            steps: StepSubset::Spec("ddim10".into()),
+            steps: StepSubset::DdimStride(10),
             eta: 0.0,
         },
     )
@@ -96,7 +96,7 @@ fn ddim_eta_zero_is_deterministic_and_respects_noise_count() {
     assert!(Sampler::new(
         &cfg(100, true),
         &Sampling::Ddim {
-            steps: StepSubset::Spec("10".into()),
+            steps: StepSubset::Count(10),
             eta: 1.5
         }
     )
@@ -126,7 +126,7 @@ fn face_inpainting_keeps_known_values_exactly() {
     let s = Sampler::new(
         &cfg(20, true),
         &Sampling::Respaced {
-            steps: StepSubset::Spec("5".into()),
+            steps: StepSubset::Count(5),
         },
     )
     .unwrap();
@@ -290,7 +290,7 @@ fn disp_noise_reads_npy_statistics() {
 #[test]
 fn the_fused_step_equals_face_step_for_every_method() {
     let dev = Device::Cpu;
-    let steps = StepSubset::Spec("10".into());
+    let steps = StepSubset::Count(10);
     let mut g = GaussianNoise::new(9, 1.0);
     let x_t = g.sample(&[1, 6, 5], &dev).unwrap();
     // Outside [-1, 1] in places, so the clamp matters.

@@ -8,13 +8,12 @@ use common::{data, max_abs};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
-use facecast_protocol::{Group, Layout};
-use facecast_model::diffusion::{
-    DiffusionConfig, NoiseConfig, NoiseSchedule, Sampling, VarianceType,
-};
 use facecast_engine::run::{run_to_end, Runner, StreamOptions};
 use facecast_engine::source::file::FileSource;
 use facecast_engine::{Preset, Scheduler, WindowModel, WindowPlan};
+use facecast_model::diffusion::{
+    DiffusionConfig, NoiseConfig, NoiseSchedule, Sampling, VarianceType,
+};
 use facecast_model::models::manifest::{
     face_config_from_args, head_config_from_args, read_tensors, ModelKind, ModelManifest,
     MANIFEST_FORMAT, MANIFEST_VERSION,
@@ -25,6 +24,7 @@ use facecast_model::synth::bundle::{
 use facecast_model::synth::render::{render, Keep, RenderOptions};
 use facecast_model::synth::streaming::{FeatureOptions, StreamingSynth};
 use facecast_model::synth::{Holistic, SynthOptions};
+use facecast_protocol::{Group, Layout};
 
 fn diffusion() -> DiffusionConfig {
     DiffusionConfig {

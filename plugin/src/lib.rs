@@ -15,13 +15,13 @@ mod worker;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 
-use facecast_protocol::clock::FPS;
 use facecast_engine::Preset;
+use facecast_protocol::clock::FPS;
 use nice_plug::prelude::*;
 
 use delay::DelayLine;
-pub use params::{FacecastParams, PresetChoice, ProfileChoice, TextSettings};
 use facecast_engine::source::host::{wall_ns, Control, HostRing, HostSetup};
+pub use params::{FacecastParams, PresetChoice, ProfileChoice, TextSettings};
 pub use shared::{EngineState, Shared};
 use transport::{Edge, TransportTracker};
 use worker::Worker;

@@ -4,8 +4,8 @@
 
 use std::path::{Path, PathBuf};
 
-use facecast_model::diffusion::{Sampling, StepSubset};
 use facecast_engine::Preset;
+use facecast_model::diffusion::Sampling;
 use facecast_model::synth::streaming::{FeatureOptions, StreamingSynth};
 use facecast_model::synth::{Bundle, Holistic, SynthOptions};
 use nice_plug::prelude::nice_warn;
@@ -112,9 +112,7 @@ pub fn load(s: &ModelSettings) -> Result<StreamingSynth, String> {
 fn load_from(path: &Path, s: &ModelSettings) -> facecast_model::Result<StreamingSynth> {
     let bundle = Bundle::read(path)?;
     let opts = SynthOptions {
-        sampling: Sampling::Respaced {
-            steps: StepSubset::Spec(s.steps.to_string()),
-        },
+        sampling: Sampling::respaced(s.steps),
         guidance: s.guidance,
         seed: s.seed,
         identity: bundle.identity,

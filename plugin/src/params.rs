@@ -2,8 +2,8 @@
 
 use std::sync::{Arc, Mutex};
 
-use facecast_protocol::osc::Profile;
 use facecast_engine::Preset;
+use facecast_protocol::osc::Profile;
 use nice_plug::prelude::*;
 
 /// OSC dialect, as the host shows it.

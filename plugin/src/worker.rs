@@ -381,9 +381,7 @@ impl Controller<StreamingSynth, HostSource> for PluginControl {
             gain: p.expressiveness.value(),
             head: p.head_motion.value(),
         });
-        runner.set_active(
-            p.enable.value() && (source.playing() || !p.only_while_playing.value()),
-        );
+        runner.set_active(p.enable.value() && (source.playing() || !p.only_while_playing.value()));
     }
 
     fn failed(&mut self, _runner: &mut Runner<StreamingSynth>, error: Error) -> Result<(), Error> {

@@ -12,9 +12,9 @@ use clack_extensions::audio_ports::{AudioPortInfoBuffer, PluginAudioPorts};
 use clack_host::prelude::*;
 use clap_util::*;
 use common::*;
+use facecast_engine::Preset;
 use facecast_plugin::latency_samples;
 use facecast_protocol::osc::Profile;
-use facecast_engine::Preset;
 
 fn entry() -> PluginEntry {
     entry_at(&clap_bundle())
@@ -366,7 +366,10 @@ fn bounce_blinks(entry: &PluginEntry, blinks: bool, seconds: f64) -> (f32, usize
                 .expect("an ARKit group")[blink]
         })
         .collect();
-    let rises = weights.windows(2).filter(|w| w[0] < 0.5 && w[1] >= 0.5).count();
+    let rises = weights
+        .windows(2)
+        .filter(|w| w[0] < 0.5 && w[1] >= 0.5)
+        .count();
     let max = weights.iter().copied().fold(0.0f32, f32::max);
     (max, rises, frames.len())
 }
@@ -381,7 +384,13 @@ fn clap_blinks_come_from_the_engines_rig_chain() {
     assert_eq!((off_frames, on_frames), (expected, expected));
     // The model alone never closes the eyes; the rig chain's blinks (17 a minute at rest, more
     // at phrase ends) close them fully, a few times in 12 s.
-    assert!(off_max < 0.3 && off_blinks == 0, "off: max {off_max}, {off_blinks} blinks");
+    assert!(
+        off_max < 0.3 && off_blinks == 0,
+        "off: max {off_max}, {off_blinks} blinks"
+    );
     assert!(on_max > 0.9, "on: max {on_max}");
-    assert!((1..=12).contains(&on_blinks), "on: {on_blinks} blinks in {seconds} s");
+    assert!(
+        (1..=12).contains(&on_blinks),
+        "on: {on_blinks} blinks in {seconds} s"
+    );
 }

@@ -11,9 +11,9 @@ use std::time::Duration;
 
 use common::*;
 use direct::*;
+use facecast_engine::Preset;
 use facecast_plugin::{latency_samples, Facecast, FacecastParams, TextSettings, RING_SECONDS};
 use facecast_protocol::osc::Profile;
-use facecast_engine::Preset;
 use nice_assert_no_alloc::{assert_no_alloc, AllocDisabler};
 use nice_plug::prelude::*;
 

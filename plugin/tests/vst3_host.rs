@@ -10,9 +10,9 @@ use std::sync::Mutex;
 use std::time::Duration;
 
 use common::*;
+use facecast_engine::Preset;
 use facecast_plugin::latency_samples;
 use facecast_protocol::osc::Profile;
-use facecast_engine::Preset;
 use vst3::Steinberg::Vst::ProcessContext_::StatesAndFlags_::kPlaying;
 use vst3::Steinberg::Vst::{
     AudioBusBuffers, AudioBusBuffers__type0, BusDirections_, BusInfo, IAudioProcessor,
@@ -330,7 +330,9 @@ fn vst3_class_buses_params_latency_and_state() {
     assert!(names.contains(&"Preset") && names.contains(&"OSC port"));
     assert!(names.contains(&"Precision bf16 (AMX)"));
     // The rig chain's switches.
-    assert!(["Blinks", "Gaze", "Smoothing"].iter().all(|n| names.contains(n)));
+    assert!(["Blinks", "Gaze", "Smoothing"]
+        .iter()
+        .all(|n| names.contains(n)));
 
     // Mono and stereo are accepted, a 5-channel layout is not.
     assert_eq!(p.set_channels(1), kResultOk);

@@ -189,8 +189,8 @@ impl Frame {
 
 #[cfg(test)]
 mod tests {
-    use crate::clock::frame_time;
     use super::*;
+    use crate::clock::frame_time;
 
     fn layout() -> Arc<Layout> {
         Arc::new(Layout::new(vec![Group::Arkit, Group::Jaw, Group::Neck]).unwrap())

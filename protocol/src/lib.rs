@@ -24,8 +24,8 @@ pub mod recording;
 pub use arkit::{
     arkit_index, arkit_pascal_name, LipChannels, ARKIT_COUNT, ARKIT_NAMES, CLOSED_LIP_GAP,
 };
-pub use error::{Error, Result};
 pub use clock::{frame_time, FPS, SAMPLE_RATE};
+pub use error::{Error, Result};
 pub use frame::Frame;
 pub use layout::{Group, GroupKind, Layout};
 pub use recording::{ModelIdentity, Recording, RecordingHeader};

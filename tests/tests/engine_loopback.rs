@@ -7,14 +7,14 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Duration;
 
-use facecast_protocol::osc::{Decoder, OscConfig};
-use facecast_protocol::{GroupKind, Layout};
 use facecast_engine::run::{self, run_to_end, Runner, StreamOptions};
+use facecast_engine::sink::{OscDestination, OscSender, Recorder};
 use facecast_engine::source::file::FileSource;
 use facecast_engine::source::ring::RingSource;
 use facecast_engine::source::Source;
 use facecast_engine::{Preset, Scheduler, WindowModel, WindowPlan, WindowRequest};
-use facecast_engine::sink::{OscDestination, OscSender, Recorder};
+use facecast_protocol::osc::{Decoder, OscConfig};
+use facecast_protocol::{GroupKind, Layout};
 
 struct EnergyJaw {
     layout: Arc<Layout>,
@@ -110,8 +110,7 @@ fn run_to_socket(pacing: Pacing, rate: u32, secs: f64) -> (Vec<u64>, run::Stream
     runner.set_osc(Some(osc));
     runner.set_recorder(Some(rec));
     let mut source = file_source(speech_like(secs, rate), rate, pacing);
-    let (mut stats, parts) =
-        run_to_end(runner, &mut source, &AtomicBool::new(false)).unwrap();
+    let (mut stats, parts) = run_to_end(runner, &mut source, &AtomicBool::new(false)).unwrap();
     run::add_send_report(&mut stats, parts.osc.unwrap().finish().unwrap());
     let rec = parts.recorder.unwrap();
     let got = receiver.join().unwrap();

@@ -13,11 +13,11 @@ use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::ParamsAdamW;
 
+use crate::{Error, Result};
 use facecast_model::models::face_unet::FaceUnetConfig;
 use facecast_model::models::head_unet::HeadUnetConfig;
 use facecast_model::models::unet_blocks::{matching, WeightMap};
 use facecast_model::models::unet_init::UnetInit;
-use crate::{Error, Result};
 
 /// The weights of one denoiser: trainable `Var`s and fixed buffers (the sinusoidal table).
 pub struct ParamSet {

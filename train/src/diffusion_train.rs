@@ -29,6 +29,7 @@ use serde::{Deserialize, Serialize};
 use super::checkpoint::{load_tensors, save_tensors, AdamW, ParamSet};
 use super::dataset::{channels_of, select_channels, ClipEntry, Dataset, Split};
 use super::ema::Ema;
+use crate::{Error, Result};
 use facecast_model::diffusion::schedule::Schedule;
 use facecast_model::diffusion::{DiffusionConfig, NoiseConfig, NoiseSchedule, VarianceType};
 use facecast_model::models::face_unet::{FaceUnet, FaceUnetConfig, POSTERIOR, POSTERIOR_BIAS};
@@ -40,7 +41,6 @@ use facecast_model::models::unet_blocks::{Activation, PaddingMode};
 use facecast_model::models::wav2vec2::random_checkpoint;
 use facecast_model::models::wav2vec2::{normalize_audio, Wav2Vec2Config, Wav2Vec2Model};
 use facecast_model::synth::bundle::{Bundle, BUNDLE_FORMAT, BUNDLE_VERSION};
-use crate::{Error, Result};
 
 /// Everything a training run is configured with (saved with checkpoints; `--resume` requires
 /// the same values).
@@ -1544,6 +1544,24 @@ pub struct FinetuneConfig {
     pub window: usize,
     pub vel_weight: f64,
     pub cond_drop: f64,
+}
+
+/// The command's defaults: 300 steps of 8 windows of 30 frames at 1e-3 into slot 2, with
+/// training's velocity weight and guidance drop.
+impl Default for FinetuneConfig {
+    fn default() -> Self {
+        let train = TrainConfig::default();
+        Self {
+            steps: 300,
+            batch: 8,
+            lr: 1e-3,
+            seed: 0,
+            identity: 2,
+            window: train.window,
+            vel_weight: train.vel_weight,
+            cond_drop: train.cond_drop,
+        }
+    }
 }
 
 /// Tensors personalisation trains (the authors': the style map and the output layer; with

@@ -11,8 +11,8 @@ use std::collections::HashMap;
 use candle_core::Tensor;
 
 use super::checkpoint::ParamSet;
-use facecast_model::models::unet_blocks::{matching, WeightMap};
 use crate::{Error, Result};
+use facecast_model::models::unet_blocks::{matching, WeightMap};
 
 /// A decay is within [0, 1) (0: the average is the last weights; `facecast train` reads 0 as off).
 pub fn check_decay(decay: f64, what: &str) -> Result<()> {

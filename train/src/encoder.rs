@@ -17,13 +17,13 @@ use candle_nn::VarBuilder;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use serde::Deserialize;
 
 use super::encoder_augment::{random_eq, time_mask, EncoderAugment};
 use super::wav2vec2_grad::Wav2Vec2Grad;
+use crate::{Error, Result};
 use facecast_engine::audio::{load_for_model, ChannelSelect};
 use facecast_model::models::wav2vec2::{normalize_audio, Wav2Vec2Config, Wav2Vec2Model};
-use crate::{Error, Result};
+use facecast_protocol::dataset::{ClipEntry, Manifest, PhonemeFile, Split, MANIFEST_FILE};
 
 /// Class ids: `SIL` then the 39 ARPAbet phonemes of CMUdict (DATASET.md).
 pub const PHONEMES: [&str; 40] = [
@@ -103,34 +103,6 @@ pub struct PhonemeCorpus {
     pub test_voice: Vec<Utterance>,
 }
 
-#[derive(Deserialize)]
-struct Manifest {
-    clips: Vec<ManifestClip>,
-}
-
-#[derive(Deserialize)]
-struct ManifestClip {
-    id: String,
-    split: String,
-    audio: String,
-    phonemes: Option<String>,
-    source: Option<String>,
-    #[serde(default)]
-    voice: String,
-}
-
-#[derive(Deserialize)]
-struct PhonemeFile {
-    phonemes: Vec<PhonemeSpan>,
-}
-
-#[derive(Deserialize)]
-struct PhonemeSpan {
-    phoneme: String,
-    start: f64,
-    end: f64,
-}
-
 fn class_of(p: &str) -> Option<u32> {
     PHONEMES.iter().position(|q| *q == p).map(|i| i as u32)
 }
@@ -173,7 +145,8 @@ pub fn label_at(spans: &[(u32, f64, f64)], time: f64) -> Option<u32> {
 
 /// Video frames of `n` samples at `fps`, as the dataset's motion has (DATASET.md).
 pub fn video_frames(n: usize, fps: f64) -> usize {
-    ((n.max(1) - 1) as f64 * fps / facecast_protocol::clock::SAMPLE_RATE as f64).floor() as usize + 1
+    ((n.max(1) - 1) as f64 * fps / facecast_protocol::clock::SAMPLE_RATE as f64).floor() as usize
+        + 1
 }
 
 /// Labels of the `f` frames the 3DiFACE order makes from `n` samples starting at
@@ -248,8 +221,8 @@ pub fn load_corpus(
     cfg: &Wav2Vec2Config,
     max_per_split: Option<usize>,
 ) -> Result<PhonemeCorpus> {
-    let m: Manifest = read_json(&dir.join("manifest.json"))?;
-    let by_id: HashMap<&str, &ManifestClip> = m.clips.iter().map(|c| (c.id.as_str(), c)).collect();
+    let m: Manifest = read_json(&dir.join(MANIFEST_FILE))?;
+    let by_id: HashMap<&str, &ClipEntry> = m.clips.iter().map(|c| (c.id.as_str(), c)).collect();
     let mut corpus = PhonemeCorpus::default();
     for c in &m.clips {
         let ph = match (&c.phonemes, &c.source) {
@@ -258,17 +231,11 @@ pub fn load_corpus(
             (None, None) => None,
         };
         let Some(ph) = ph else { continue };
-        let split = match c.split.as_str() {
-            "train" => &mut corpus.train,
-            "validation" => &mut corpus.validation,
-            "test" => &mut corpus.test,
-            "test_voice" => &mut corpus.test_voice,
-            other => {
-                return Err(Error::File {
-                    path: dir.join("manifest.json"),
-                    message: format!("clip {}: unknown split `{other}`", c.id),
-                })
-            }
+        let split = match c.split {
+            Split::Train => &mut corpus.train,
+            Split::Validation => &mut corpus.validation,
+            Split::Test => &mut corpus.test,
+            Split::TestVoice => &mut corpus.test_voice,
         };
         if max_per_split.is_some_and(|mx| split.len() >= mx) {
             continue;
@@ -287,7 +254,7 @@ pub fn load_corpus(
             audio,
             labels,
             spans,
-            voice: c.voice.clone(),
+            voice: c.voice.clone().unwrap_or_default(),
         });
     }
     if corpus.train.is_empty() {

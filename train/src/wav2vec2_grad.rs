@@ -22,8 +22,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
 use super::{conv_ops, dense_ops};
-use facecast_model::models::wav2vec2::{FeatExtractNorm, Wav2Vec2Config};
 use crate::{Error, Result};
+use facecast_model::models::wav2vec2::{FeatExtractNorm, Wav2Vec2Config};
 
 /// The pos-conv weight-norm keys this model writes (the loader also accepts `weight_g/_v`).
 const POS_G: &str = "encoder.pos_conv_embed.conv.parametrizations.weight.original0";

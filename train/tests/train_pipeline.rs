@@ -8,14 +8,14 @@ use std::sync::Arc;
 
 use candle_core::{Device, Tensor, Var};
 use candle_nn::{Optimizer, ParamsAdamW};
-use facecast_protocol::{
-    Frame, Group, GroupKind, Layout, LipChannels, Recording, RecordingHeader, CLOSED_LIP_GAP,
-};
 use facecast_engine::audio::write_wav_mono;
 use facecast_model::diffusion::{NoiseSchedule, Sampling, Schedule};
 use facecast_model::models::face_unet::FaceUnet;
 use facecast_model::synth::render::{render, RenderOptions};
 use facecast_model::synth::{Holistic, SynthOptions};
+use facecast_protocol::{
+    Frame, Group, GroupKind, Layout, LipChannels, Recording, RecordingHeader, CLOSED_LIP_GAP,
+};
 use facecast_train::checkpoint::{load_tensors, AdamW, ParamSet};
 use facecast_train::dataset::{channels_of, frames_for_samples, Dataset, Split};
 use facecast_train::diffusion_train::{

@@ -33,7 +33,10 @@ pub const FORBIDDEN: &[(&str, &[&str])] = &[
             "candle-nn",
         ],
     ),
-    ("facecast-model", &["facecast-train", "facecast", "facecast-plugin", "cpal"]),
+    (
+        "facecast-model",
+        &["facecast-train", "facecast", "facecast-plugin", "cpal"],
+    ),
     ("facecast-train", &["facecast", "facecast-plugin", "cpal"]),
     ("facecast-plugin", &["facecast-train", "facecast", "cpal"]),
 ];
@@ -101,7 +104,10 @@ mod tests {
                     facecast-protocol v0.1.0 (/w/protocol) (*)\n";
         let reachable = packages(tree);
         assert!(reachable.contains("rtrb"));
-        assert_eq!(violations("facecast-engine", &reachable), vec!["candle-core"]);
+        assert_eq!(
+            violations("facecast-engine", &reachable),
+            vec!["candle-core"]
+        );
         assert!(violations("facecast-model", &reachable).is_empty());
         assert!(violations("unknown-crate", &reachable).is_empty());
     }

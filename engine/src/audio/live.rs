@@ -11,8 +11,8 @@ use std::time::Duration;
 use cpal::traits::{DeviceTrait, HostTrait, StreamTrait};
 use cpal::{FromSample, SizedSample};
 
-pub use crate::source::capture::LiveCounters;
 use super::ChannelSelect;
+pub use crate::source::capture::LiveCounters;
 use crate::{Error, Result};
 
 /// One capture device as the user sees it.

@@ -18,5 +18,9 @@ pub use sanitize::{sanitize, SanitizeStats};
 pub fn load_for_model(path: &std::path::Path, channels: ChannelSelect) -> crate::Result<Vec<f32>> {
     let clip = read_wav(path)?;
     let mono = to_mono(&clip, channels)?;
-    resample_offline(&mono, clip.sample_rate, facecast_protocol::clock::SAMPLE_RATE)
+    resample_offline(
+        &mono,
+        clip.sample_rate,
+        facecast_protocol::clock::SAMPLE_RATE,
+    )
 }

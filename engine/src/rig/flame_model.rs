@@ -383,6 +383,45 @@ impl FlameModel {
     }
 }
 
+/// A tensor's values, whatever its number type (the converter writes f32 and i64; f64, f16 and
+/// other integer types are read too), as f64 in file order (little-endian).
+fn numbers(t: &TensorView<'_>) -> std::result::Result<Vec<f64>, String> {
+    let d = t.data();
+    let le = |n: usize| d.chunks_exact(n);
+    Ok(match t.dtype() {
+        Dtype::F64 => le(8)
+            .map(|b| f64::from_le_bytes(b.try_into().unwrap_or([0; 8])))
+            .collect(),
+        Dtype::F32 => le(4)
+            .map(|b| f32::from_le_bytes(b.try_into().unwrap_or([0; 4])) as f64)
+            .collect(),
+        Dtype::F16 => le(2)
+            .map(|b| half_to_f32(u16::from_le_bytes([b[0], b[1]])) as f64)
+            .collect(),
+        Dtype::I64 => le(8)
+            .map(|b| i64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as f64)
+            .collect(),
+        Dtype::I32 => le(4)
+            .map(|b| i32::from_le_bytes(b.try_into().unwrap_or([0; 4])) as f64)
+            .collect(),
+        Dtype::U8 => d.iter().map(|&b| b as f64).collect(),
+        other => return Err(format!("unsupported number type {other:?}")),
+    })
+}
+
+/// IEEE half precision to single (exact).
+fn half_to_f32(h: u16) -> f32 {
+    let sign = if h & 0x8000 != 0 { -1.0 } else { 1.0 };
+    let exp = ((h >> 10) & 0x1f) as i32;
+    let frac = (h & 0x3ff) as f32;
+    sign * match exp {
+        0 => frac * (-24f32).exp2(),
+        31 if frac == 0.0 => f32::INFINITY,
+        31 => f32::NAN,
+        e => (1.0 + frac / 1024.0) * ((e - 15) as f32).exp2(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -438,44 +477,5 @@ mod tests {
         assert!((v[9] - 0.0).abs() < 1e-6 && (v[10] - 0.5).abs() < 1e-6 && v[11].abs() < 1e-6);
         // Neck-skinned vertices do not move.
         assert_eq!(&v[..9], &m.v_template()[..9]);
-    }
-}
-
-/// A tensor's values, whatever its number type (the converter writes f32 and i64; f64, f16 and
-/// other integer types are read too), as f64 in file order (little-endian).
-fn numbers(t: &TensorView<'_>) -> std::result::Result<Vec<f64>, String> {
-    let d = t.data();
-    let le = |n: usize| d.chunks_exact(n);
-    Ok(match t.dtype() {
-        Dtype::F64 => le(8)
-            .map(|b| f64::from_le_bytes(b.try_into().unwrap_or([0; 8])))
-            .collect(),
-        Dtype::F32 => le(4)
-            .map(|b| f32::from_le_bytes(b.try_into().unwrap_or([0; 4])) as f64)
-            .collect(),
-        Dtype::F16 => le(2)
-            .map(|b| half_to_f32(u16::from_le_bytes([b[0], b[1]])) as f64)
-            .collect(),
-        Dtype::I64 => le(8)
-            .map(|b| i64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as f64)
-            .collect(),
-        Dtype::I32 => le(4)
-            .map(|b| i32::from_le_bytes(b.try_into().unwrap_or([0; 4])) as f64)
-            .collect(),
-        Dtype::U8 => d.iter().map(|&b| b as f64).collect(),
-        other => return Err(format!("unsupported number type {other:?}")),
-    })
-}
-
-/// IEEE half precision to single (exact).
-fn half_to_f32(h: u16) -> f32 {
-    let sign = if h & 0x8000 != 0 { -1.0 } else { 1.0 };
-    let exp = ((h >> 10) & 0x1f) as i32;
-    let frac = (h & 0x3ff) as f32;
-    sign * match exp {
-        0 => frac * (-24f32).exp2(),
-        31 if frac == 0.0 => f32::INFINITY,
-        31 => f32::NAN,
-        e => (1.0 + frac / 1024.0) * ((e - 15) as f32).exp2(),
     }
 }

@@ -146,17 +146,35 @@ pub fn save_model(model: &FlameModel, path: &std::path::Path) {
         .collect();
     let tensors: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
         ("v_template", Dtype::F32, vec![n, 3], le(model.v_template())),
-        ("shapedirs", Dtype::F32, vec![n, 3, model.n_shape()], le(model.shapedirs())),
-        ("exprdirs", Dtype::F32, vec![n, 3, model.n_expr()], le(model.exprdirs())),
+        (
+            "shapedirs",
+            Dtype::F32,
+            vec![n, 3, model.n_shape()],
+            le(model.shapedirs()),
+        ),
+        (
+            "exprdirs",
+            Dtype::F32,
+            vec![n, 3, model.n_expr()],
+            le(model.exprdirs()),
+        ),
         ("posedirs", Dtype::F32, vec![n, 3, 36], le(model.posedirs())),
-        ("J_regressor", Dtype::F32, vec![5, n], le(model.j_regressor())),
+        (
+            "J_regressor",
+            Dtype::F32,
+            vec![5, n],
+            le(model.j_regressor()),
+        ),
         ("weights", Dtype::F32, vec![n, 5], le(model.weights())),
         ("parents", Dtype::I64, vec![5], parents),
     ];
     let views: Vec<(&str, TensorView<'_>)> = tensors
         .iter()
         .map(|(name, dtype, shape, bytes)| {
-            (*name, TensorView::new(*dtype, shape.clone(), bytes).unwrap())
+            (
+                *name,
+                TensorView::new(*dtype, shape.clone(), bytes).unwrap(),
+            )
         })
         .collect();
     safetensors::serialize_to_file(views, None, path).unwrap();

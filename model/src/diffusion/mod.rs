@@ -8,4 +8,4 @@ pub use noise::{NoiseConfig, NoiseSource, RecordedNoise};
 pub use sampler::{
     DiffusionConfig, FaceInpaint, HeadGuide, Sampler, Sampling, StepSubset, VarianceType,
 };
-pub use schedule::{space_timesteps, NoiseSchedule, Schedule};
+pub use schedule::{ddim_timesteps, section_timesteps, space_timesteps, NoiseSchedule, Schedule};

@@ -9,7 +9,7 @@ use candle_core::{DType, Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::noise::NoiseSource;
-use super::schedule::{space_timesteps, NoiseSchedule, Schedule};
+use super::schedule::{ddim_timesteps, section_timesteps, NoiseSchedule, Schedule};
 use crate::kernels::tensor::Values;
 use crate::{Error, Result};
 
@@ -59,10 +59,14 @@ pub enum Sampling {
 
 /// Which of the T original steps to run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
+#[serde(rename_all = "snake_case")]
 pub enum StepSubset {
-    /// A [`space_timesteps`] spec: `"50"`, `"10,15,20"` (counts per equal section) or `"ddimN"`.
-    Spec(String),
+    /// N steps spread evenly over the T original ones (the respacing `"N"`).
+    Count(usize),
+    /// Counts per equal section of the original steps (`"10,15,20"`).
+    Sections(Vec<usize>),
+    /// N steps at the integer stride that gives exactly N (`"ddimN"`).
+    DdimStride(usize),
     /// Explicit original step indices.
     List(Vec<usize>),
 }
@@ -70,13 +74,36 @@ pub enum StepSubset {
 impl StepSubset {
     fn resolve(&self, t: usize) -> Result<Vec<usize>> {
         match self {
-            Self::Spec(s) => space_timesteps(t, s),
+            Self::Count(n) => section_timesteps(t, &[*n]),
+            Self::Sections(v) => section_timesteps(t, v),
+            Self::DdimStride(n) => ddim_timesteps(t, *n),
             Self::List(v) => Ok(v.clone()),
         }
+    }
+
+    /// How many steps run.
+    pub fn len(&self) -> usize {
+        match self {
+            Self::Count(n) | Self::DdimStride(n) => *n,
+            Self::Sections(v) => v.iter().sum(),
+            Self::List(v) => v.len(),
+        }
+    }
+
+    /// Whether no step runs (never for a subset [`Sampling::parse`] made).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
     }
 }
 
 impl Sampling {
+    /// Ancestral sampling on `steps` steps spread evenly over the original ones.
+    pub fn respaced(steps: usize) -> Self {
+        Self::Respaced {
+            steps: StepSubset::Count(steps),
+        }
+    }
+
     /// `full`, `50` (respaced), `ddim25`, or a list of original steps `10,20,30`; `eta` is DDIM's.
     pub fn parse(spec: &str, eta: f64) -> Result<Self> {
         let s = spec.trim();
@@ -89,17 +116,24 @@ impl Sampling {
                     "steps `{spec}`: expected ddimN with N ≥ 1"
                 )));
             }
+            let n = n.parse::<usize>().unwrap_or(0);
             return Ok(Self::Ddim {
-                steps: StepSubset::Spec(s.to_string()),
+                steps: StepSubset::DdimStride(n),
                 eta,
             });
         }
-        if s.split(',')
-            .all(|p| p.trim().parse::<usize>().is_ok_and(|n| n > 0))
-        {
-            return Ok(Self::Respaced {
-                steps: StepSubset::Spec(s.to_string()),
-            });
+        let counts: Option<Vec<usize>> = s
+            .split(',')
+            .map(|p| p.trim().parse::<usize>().ok().filter(|&n| n > 0))
+            .collect();
+        match counts.as_deref() {
+            Some([n]) => return Ok(Self::respaced(*n)),
+            Some(v) if !v.is_empty() => {
+                return Ok(Self::Respaced {
+                    steps: StepSubset::Sections(v.to_vec()),
+                })
+            }
+            _ => {}
         }
         Err(Error::InvalidInput(format!(
             "steps `{spec}`: expected `full`, a step count such as `50`, or `ddim25`"
@@ -693,7 +727,7 @@ mod tests {
         assert_eq!(
             Sampling::parse(" 50 ", 0.0).unwrap(),
             Sampling::Respaced {
-                steps: StepSubset::Spec("50".into())
+                steps: StepSubset::Count(50)
             }
         );
         assert!(

@@ -181,26 +181,15 @@ impl Schedule {
 }
 
 /// Which original steps to keep, as in guided-diffusion's `space_timesteps`: `"ddimN"` (a stride
-/// that gives exactly N steps starting at 0) or comma-separated counts per equal section
-/// (`"50"`, `"10,15,20"`).
+/// that gives exactly N steps starting at 0, [`ddim_timesteps`]) or comma-separated counts per
+/// equal section (`"50"`, `"10,15,20"`, [`section_timesteps`]).
 pub fn space_timesteps(num_timesteps: usize, spec: &str) -> Result<Vec<usize>> {
     let spec = spec.trim();
     if let Some(n) = spec.strip_prefix("ddim") {
         let desired: usize = n
             .parse()
             .map_err(|_| Error::Config(format!("bad respacing `{spec}`: ddim needs a count")))?;
-        for stride in 1..num_timesteps {
-            let set: Vec<usize> = (0..num_timesteps).step_by(stride).collect();
-            if set.len() == desired {
-                return Ok(set);
-            }
-        }
-        if desired == num_timesteps {
-            return Ok((0..num_timesteps).collect());
-        }
-        return Err(Error::Config(format!(
-            "cannot create exactly {desired} steps with an integer stride from {num_timesteps}"
-        )));
+        return ddim_timesteps(num_timesteps, desired);
     }
     let counts: Vec<usize> = spec
         .split(',')
@@ -210,6 +199,32 @@ pub fn space_timesteps(num_timesteps: usize, spec: &str) -> Result<Vec<usize>> {
                 .map_err(|_| Error::Config(format!("bad respacing `{spec}`")))
         })
         .collect::<Result<_>>()?;
+    section_timesteps(num_timesteps, &counts)
+}
+
+/// The `desired` steps at the integer stride that gives exactly that many, from step 0
+/// (guided-diffusion's `"ddimN"`).
+pub fn ddim_timesteps(num_timesteps: usize, desired: usize) -> Result<Vec<usize>> {
+    for stride in 1..num_timesteps {
+        let set: Vec<usize> = (0..num_timesteps).step_by(stride).collect();
+        if set.len() == desired {
+            return Ok(set);
+        }
+    }
+    if desired == num_timesteps {
+        return Ok((0..num_timesteps).collect());
+    }
+    Err(Error::Config(format!(
+        "cannot create exactly {desired} steps with an integer stride from {num_timesteps}"
+    )))
+}
+
+/// `counts[i]` steps spread evenly over the i-th of `counts.len()` equal sections of the
+/// original steps (guided-diffusion's `"10,15,20"`; one count respaces the whole range).
+pub fn section_timesteps(num_timesteps: usize, counts: &[usize]) -> Result<Vec<usize>> {
+    if counts.is_empty() {
+        return Err(Error::Config("respacing with no step counts".into()));
+    }
     let sections = counts.len();
     let size_per = num_timesteps / sections;
     let extra = num_timesteps % sections;

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use super::wav2vec2::{Wav2Vec2Config, Wav2Vec2Model};
 
 use super::unet_blocks::{
-    check_btc, check_frames, count_indexed, level_widths, Activation, FrameLinear, Infusion,
+    check_btc, check_frames, infer_levels, level_widths, Activation, FrameLinear, Infusion, Levels,
     NormKind, PaddingMode, ResampleBlock, TimeEmbedding, WeightMap,
 };
 use crate::{Error, Result};
@@ -125,17 +125,7 @@ impl FaceUnetConfig {
             ));
         }
         let ch = in_embed[0];
-        let levels = count_indexed(w, "encoder.mle_layers", "mle_layer.0.weight");
-        let mut ch_multi = vec![1];
-        for i in 0..levels {
-            let s = shape(&format!("encoder.mle_layers.{i}.mle_layer.0.weight"))?;
-            ch_multi.push(s[0] / ch.max(1));
-        }
-        let act_present = if levels > 0 {
-            Some(w.contains("encoder.mle_layers.0.mle_layer.2.weight"))
-        } else {
-            None
-        };
+        let (ch_multi, act_present) = infer_levels(w, ch, shape)?;
         let norm_params = w
             .names()
             .any(|n| n.starts_with("encoder.in_infuse.") && !n.starts_with("encoder.in_infuse.0."));
@@ -295,57 +285,12 @@ impl FaceUnet {
         let time = TimeEmbedding::load(ch, w, dev)?;
         let in_infuse =
             Infusion::load("encoder.in_infuse", 2 * ch, ch, act, cfg.norm, pad, w, dev)?;
-        let mut enc_down = Vec::new();
-        let mut enc_infuse = Vec::new();
-        for i in 0..cfg.levels() {
-            let (bi, bo) = (widths[i], widths[i + 1]);
-            enc_down.push(ResampleBlock::load(
-                &format!("encoder.mle_layers.{i}"),
-                bi,
-                bo,
-                false,
-                act,
-                pad,
-                w,
-                dev,
-            )?);
-            enc_infuse.push(Infusion::load(
-                &format!("encoder.infusion_layers.{i}"),
-                2 * bo,
-                bo,
-                act,
-                cfg.norm,
-                pad,
-                w,
-                dev,
-            )?);
-        }
-        let rev: Vec<usize> = widths.iter().rev().copied().collect();
-        let mut dec_up = Vec::new();
-        let mut dec_infuse = Vec::new();
-        for i in 0..cfg.levels() {
-            let (bi, bo) = (rev[i], rev[i + 1]);
-            dec_up.push(ResampleBlock::load(
-                &format!("decoder.mle_layers.{i}"),
-                bi,
-                bo,
-                true,
-                act,
-                pad,
-                w,
-                dev,
-            )?);
-            dec_infuse.push(Infusion::load(
-                &format!("decoder.infusion_layers.{i}"),
-                2 * bo,
-                bo,
-                act,
-                cfg.norm,
-                pad,
-                w,
-                dev,
-            )?);
-        }
+        let Levels {
+            enc_down,
+            enc_infuse,
+            dec_up,
+            dec_infuse,
+        } = Levels::load(&widths, "", |c| 2 * c, act, cfg.norm, pad, w, dev)?;
         let style_map = FrameLinear::load(
             "decoder.style_map",
             cfg.num_identity_classes,

@@ -798,6 +798,92 @@ impl FrameLinear {
     }
 }
 
+/// The encoder's down levels and the decoder's up levels, laid out alike in the face and the
+/// head: per level a resampling block (`{side}.mle_layers.{i}`) and an infusion conv
+/// (`{side}.infusion_layers.{i}{infusion}`) whose input is `infusion_in(width)` channels wide
+/// (the level's own features and the audio).
+pub(crate) struct Levels {
+    pub(crate) enc_down: Vec<ResampleBlock>,
+    pub(crate) enc_infuse: Vec<Infusion>,
+    pub(crate) dec_up: Vec<ResampleBlock>,
+    pub(crate) dec_infuse: Vec<Infusion>,
+}
+
+impl Levels {
+    /// Loads the levels of widths `widths` (`ch · ch_multi`, see [`level_widths`]).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn load(
+        widths: &[usize],
+        infusion: &str,
+        infusion_in: impl Fn(usize) -> usize,
+        act: Option<Activation>,
+        norm: Option<NormKind>,
+        pad: PaddingMode,
+        w: &WeightMap,
+        dev: &Device,
+    ) -> Result<Self> {
+        let rev: Vec<usize> = widths.iter().rev().copied().collect();
+        let mut sides = Vec::new();
+        for (side, widths, up) in [
+            ("encoder", widths, false),
+            ("decoder", rev.as_slice(), true),
+        ] {
+            let mut resample = Vec::new();
+            let mut infuse = Vec::new();
+            for i in 0..widths.len().saturating_sub(1) {
+                let (bi, bo) = (widths[i], widths[i + 1]);
+                resample.push(ResampleBlock::load(
+                    &format!("{side}.mle_layers.{i}"),
+                    bi,
+                    bo,
+                    up,
+                    act,
+                    pad,
+                    w,
+                    dev,
+                )?);
+                infuse.push(Infusion::load(
+                    &format!("{side}.infusion_layers.{i}{infusion}"),
+                    infusion_in(bo),
+                    bo,
+                    act,
+                    norm,
+                    pad,
+                    w,
+                    dev,
+                )?);
+            }
+            sides.push((resample, infuse));
+        }
+        let (dec_up, dec_infuse) = sides.pop().unwrap_or_default();
+        let (enc_down, enc_infuse) = sides.pop().unwrap_or_default();
+        Ok(Self {
+            enc_down,
+            enc_infuse,
+            dec_up,
+            dec_infuse,
+        })
+    }
+}
+
+/// The channel multipliers and whether the levels have an activation, as a checkpoint's encoder
+/// levels show them (`encoder.mle_layers.{i}.mle_layer.0` is `ch · multiplier` wide; an
+/// activation moves the level's second conv to index 2). `None`: no levels to tell by.
+pub(crate) fn infer_levels(
+    w: &WeightMap,
+    ch: usize,
+    shape: impl Fn(&str) -> Result<Vec<usize>>,
+) -> Result<(Vec<usize>, Option<bool>)> {
+    let levels = count_indexed(w, "encoder.mle_layers", "mle_layer.0.weight");
+    let mut ch_multi = vec![1];
+    for i in 0..levels {
+        let s = shape(&format!("encoder.mle_layers.{i}.mle_layer.0.weight"))?;
+        ch_multi.push(s[0] / ch.max(1));
+    }
+    let act_present = (levels > 0).then(|| w.contains("encoder.mle_layers.0.mle_layer.2.weight"));
+    Ok((ch_multi, act_present))
+}
+
 /// Number of `{prefix}.{i}.{suffix}` tensors with consecutive `i` from 0.
 pub fn count_indexed(w: &WeightMap, prefix: &str, suffix: &str) -> usize {
     let mut n = 0;

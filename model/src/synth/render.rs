@@ -3,9 +3,9 @@
 //! overlapping windows whose overlap is in-painted, so length is unbounded and memory is not.
 
 use super::Holistic;
-use facecast_protocol::clock::{frames_for_samples, sample_of_frame};
 use crate::models::wav2vec2::normalize_audio;
 use crate::{Error, Result};
+use facecast_protocol::clock::{frames_for_samples, sample_of_frame};
 
 /// Window geometry for long clips.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -10,9 +10,9 @@ use facecast_protocol::Layout;
 
 use super::Holistic;
 use crate::diffusion::sampler::{Sampling, StepSubset};
-use facecast_engine::{WindowModel, WindowRequest};
 use crate::models::wav2vec2::{FrameRate, StreamConfig, Wav2Vec2Stream};
 use crate::{Error, Result};
+use facecast_engine::{WindowModel, WindowRequest};
 
 /// Streaming parameters of the audio features.
 #[derive(Debug, Clone, PartialEq)]
@@ -237,24 +237,15 @@ impl WindowModel for StreamingSynth {
     fn reduce_cost(&mut self) -> Option<String> {
         let current = match &self.synth.options().sampling {
             Sampling::Full => usize::MAX,
-            Sampling::Respaced { steps } | Sampling::Ddim { steps, .. } => match steps {
-                StepSubset::List(v) => v.len(),
-                StepSubset::Spec(s) => s
-                    .trim_start_matches("ddim")
-                    .split(',')
-                    .filter_map(|p| p.trim().parse::<usize>().ok())
-                    .sum(),
-            },
+            Sampling::Respaced { steps } | Sampling::Ddim { steps, .. } => steps.len(),
         };
         let next = *self.ladder.iter().find(|&&n| n < current)?;
         let sampling = match &self.synth.options().sampling {
             Sampling::Ddim { eta, .. } => Sampling::Ddim {
-                steps: StepSubset::Spec(format!("ddim{next}")),
+                steps: StepSubset::DdimStride(next),
                 eta: *eta,
             },
-            _ => Sampling::Respaced {
-                steps: StepSubset::Spec(next.to_string()),
-            },
+            _ => Sampling::respaced(next),
         };
         self.synth.set_sampling(sampling).ok()?;
         Some(format!("diffusion steps → {next}"))

@@ -8,8 +8,8 @@ use std::io::{BufRead, Write};
 
 use super::json::json_error;
 use super::{fmt_f32, fmt_f64, Recording, RecordingHeader, FORMAT_NAME};
-use crate::error::{Error, Result};
 use crate::clock::FPS;
+use crate::error::{Error, Result};
 use crate::frame::Frame;
 use crate::layout::Layout;
 

@@ -286,18 +286,10 @@ fn load_target(c: &Clip, fixed_identity: Option<usize>) -> Result<Target> {
     let (tl, rows) = load(&c.motion)?;
     let ch = arkit_channels(&tl)?;
     let neck = neck_track(&tl, &rows).with_context(|| format!("target of {}", c.id))?;
-    let mut bilabials = Vec::new();
-    if let Some(pp) = &c.phonemes {
-        let f: PhonemeFile = serde_json::from_str(
-            &std::fs::read_to_string(pp).with_context(|| format!("reading {}", pp.display()))?,
-        )
-        .with_context(|| format!("parsing {}", pp.display()))?;
-        for ph in f.phonemes {
-            if matches!(ph.phoneme.as_str(), "P" | "B" | "M") {
-                bilabials.push((ph.start, ph.end));
-            }
-        }
-    }
+    let bilabials = match &c.phonemes {
+        Some(pp) => bilabials(pp)?,
+        None => Vec::new(),
+    };
     Ok(Target {
         id: c.id.clone(),
         wav: c.wav.clone(),
@@ -307,6 +299,19 @@ fn load_target(c: &Clip, fixed_identity: Option<usize>) -> Result<Target> {
         bilabials,
         identity: Some(fixed_identity.unwrap_or(c.style)),
     })
+}
+
+/// The P/B/M intervals (seconds) of a phoneme file.
+fn bilabials(path: &Path) -> Result<Vec<(f64, f64)>> {
+    let f: PhonemeFile = serde_json::from_str(
+        &std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?,
+    )
+    .with_context(|| format!("parsing {}", path.display()))?;
+    Ok(f.phonemes
+        .into_iter()
+        .filter(|ph| matches!(ph.phoneme.as_str(), "P" | "B" | "M"))
+        .map(|ph| (ph.start, ph.end))
+        .collect())
 }
 
 fn neck_track(layout: &Layout, rows: &[Vec<f32>]) -> Result<Vec<[f64; 3]>> {
@@ -906,6 +911,59 @@ pub fn run(a: &EvalArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn clips_of_a_split_skip_augmented_variants_and_read_bilabials() {
+        let dir = std::env::temp_dir().join(format!("facecast-eval-clips-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("clips")).unwrap();
+        let clip = |id: &str, split: &str, extra: Value| {
+            let mut c = json!({
+                "id": id, "split": split, "style": 2, "audio": format!("clips/{id}.wav"),
+                "motion": format!("clips/{id}.motion.json"),
+            });
+            c.as_object_mut()
+                .unwrap()
+                .extend(extra.as_object().unwrap().clone());
+            c
+        };
+        let manifest = json!({
+            "format": "facecast-dataset", "version": 1, "sample_rate": 16000, "fps": 30.0,
+            "layout": {"groups": [{"kind": "neck"}, {"kind": "arkit"}]},
+            "clips": [
+                clip("a-test", "test", json!({"phonemes": "clips/a-test.phonemes.json"})),
+                clip("a-test-noise24", "test", json!({"augmentation": {"kind": "noise"}, "source": "a-test"})),
+                clip("b-train", "train", json!({})),
+                clip("c-test", "test", json!({})),
+            ],
+        });
+        std::fs::write(dir.join("manifest.json"), manifest.to_string()).unwrap();
+        let test = clips(&dir, Split::Test).unwrap();
+        let ids: Vec<&str> = test.iter().map(|c| c.id.as_str()).collect();
+        assert_eq!(ids, ["a-test", "c-test"]);
+        assert_eq!(test[0].wav, dir.join("clips/a-test.wav"));
+        assert_eq!(test[0].motion, dir.join("clips/a-test.motion.json"));
+        assert_eq!(
+            test[0].phonemes,
+            Some(dir.join("clips/a-test.phonemes.json"))
+        );
+        assert_eq!((test[0].style, test[1].phonemes.is_none()), (2, true));
+        assert_eq!(clips(&dir, Split::Validation).unwrap().len(), 0);
+
+        let ph = dir.join("clips/a-test.phonemes.json");
+        std::fs::write(
+            &ph,
+            r#"{"format":"facecast-phonemes","version":1,"phonemes":[{"phoneme":"SIL","start":0.0,"end":0.1},{"phoneme":"M","source":"m","start":0.1,"end":0.18},{"phoneme":"AA","start":0.18,"end":0.3},{"phoneme":"B","start":0.3,"end":0.35}]}"#,
+        )
+        .unwrap();
+        assert_eq!(bilabials(&ph).unwrap(), [(0.1, 0.18), (0.3, 0.35)]);
+        std::fs::write(&ph, "{}").unwrap();
+        let e = format!("{:#}", bilabials(&ph).unwrap_err());
+        assert!(
+            e.contains("parsing") && e.contains("a-test.phonemes.json"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn sample_paths_follow_render_naming() {
