@@ -21,14 +21,16 @@ pub struct Adaptation {
 pub struct StreamStats {
     /// Seconds of audio the source delivered.
     pub audio_s: f64,
-    pub(crate) wall_s: f64,
+    /// Wall-clock seconds of the run.
+    pub wall_s: f64,
     /// Seconds the worker spent in the models.
     pub compute_s: f64,
     /// compute_s / audio_s.
     pub real_time_factor: f64,
     /// Frames committed.
     pub frames: u64,
-    pub(crate) windows: u64,
+    /// Windows the models ran.
+    pub windows: u64,
     /// Median latency, ms: from the arrival of the audio at a frame's end to its first OSC
     /// datagram leaving (absent without an OSC sender or arrival times).
     pub latency_ms_p50: Option<f64>,
@@ -44,13 +46,15 @@ pub struct StreamStats {
     pub dropped_audio_samples: u64,
     /// Model-rate samples skipped because the engine fell too far behind real time.
     pub skipped_audio_samples: u64,
-    /// NaN/inf/subnormal samples replaced by silence, and samples clipped to ±1.
+    /// NaN/inf/subnormal samples replaced by silence.
     pub repaired_samples: u64,
-    pub(crate) clipped_samples: u64,
+    /// Samples clipped to ±1.
+    pub clipped_samples: u64,
     /// Largest difference between a context frame as sent and as a model returned it (the
     /// sent value is kept).
     pub max_context_deviation: f32,
-    pub(crate) osc: Option<SendReport>,
+    /// What the OSC sender reports (frames sent, dropped, send errors), when there was one.
+    pub osc: Option<SendReport>,
     /// Why the stream ended early (device lost, ...), if it did. Frames before it were kept.
     pub stopped_by: Option<String>,
     /// Resident memory (kB, Linux) against seconds of audio processed, once a minute of audio.

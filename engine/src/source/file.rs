@@ -1,9 +1,9 @@
 //! A file as fast as possible: resampled once, handed out a second at a time (as a long file
 //! would be read). Paced files go through a [`super::ring::RingSource`] instead.
 
-use std::time::{Duration, SystemTime};
+use std::time::SystemTime;
 
-use facecast_protocol::clock::{frame_time, SAMPLE_RATE};
+use facecast_protocol::clock::SAMPLE_RATE;
 
 use super::{Event, InputStats, Placement, Segment, Source};
 use crate::Result;
@@ -42,12 +42,7 @@ impl Source for FileSource {
     }
 
     fn place(&self, _seg: &Segment, k: u64) -> Placement {
-        let time = frame_time(k);
-        Placement {
-            index: k,
-            time,
-            stamp: self.wall_start + Duration::from_secs_f64(time),
-        }
+        Placement::on_wall_clock(self.wall_start, k)
     }
 
     fn stats(&self) -> InputStats {

@@ -75,6 +75,19 @@ pub struct Placement {
     pub stamp: SystemTime,
 }
 
+impl Placement {
+    /// Frame `k` of a stream whose first sample happened at `wall_start` (a file, a device):
+    /// index k at k/FPS seconds, tagged with when its audio happened.
+    pub fn on_wall_clock(wall_start: SystemTime, k: u64) -> Self {
+        let time = facecast_protocol::clock::frame_time(k);
+        Self {
+            index: k,
+            time,
+            stamp: wall_start + std::time::Duration::from_secs_f64(time),
+        }
+    }
+}
+
 /// Input figures for the run's statistics.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct InputStats {

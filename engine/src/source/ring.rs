@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime};
 
-use facecast_protocol::clock::{frame_time, SAMPLE_RATE};
+use facecast_protocol::clock::SAMPLE_RATE;
 
 use super::capture::{push_block, LiveCounters};
 use super::{Arrival, Event, InputStats, Placement, Segment, Source};
@@ -234,12 +234,7 @@ impl Source for RingSource {
     }
 
     fn place(&self, _seg: &Segment, k: u64) -> Placement {
-        let time = frame_time(k);
-        Placement {
-            index: k,
-            time,
-            stamp: self.wall_start + Duration::from_secs_f64(time),
-        }
+        Placement::on_wall_clock(self.wall_start, k)
     }
 
     fn stats(&self) -> InputStats {

@@ -14,7 +14,7 @@ use super::wav2vec2::{Wav2Vec2Config, Wav2Vec2Model};
 
 use super::unet_blocks::{
     check_btc, check_frames, infer_levels, level_widths, Activation, FrameLinear, Infusion, Levels,
-    NormKind, PaddingMode, ResampleBlock, TimeEmbedding, WeightMap,
+    Mismatches, NormKind, PaddingMode, ResampleBlock, TimeEmbedding, WeightMap,
 };
 use crate::{Error, Result};
 
@@ -146,68 +146,40 @@ impl FaceUnetConfig {
     /// Compares a configuration with what the weights reveal; a mismatch is a clear error.
     pub fn cross_check(&self, w: &WeightMap) -> Result<()> {
         let inf = Self::infer_from_weights(w)?;
-        let mut errs = Vec::new();
-        let mut cmp = |what: &str, cfg: String, found: String| {
-            if cfg != found {
-                errs.push(format!("{what}: config says {cfg}, weights say {found}"));
-            }
-        };
-        cmp("ch (width)", self.ch.to_string(), inf.ch.to_string());
-        cmp(
+        let mut m = Mismatches::default();
+        m.check("ch (width)", self.ch, inf.ch);
+        m.check(
             "ch_multi (levels)",
             format!("{:?}", self.ch_multi),
             format!("{:?}", inf.ch_multi),
         );
-        cmp(
-            "in_channel",
-            self.in_channel.to_string(),
-            inf.in_channel.to_string(),
-        );
-        cmp(
-            "out_channel",
-            self.out_channel.to_string(),
-            inf.out_channel.to_string(),
-        );
-        cmp(
+        m.check("in_channel", self.in_channel, inf.in_channel);
+        m.check("out_channel", self.out_channel, inf.out_channel);
+        m.check(
             "num_identity_classes",
-            self.num_identity_classes.to_string(),
-            inf.num_identity_classes.to_string(),
+            self.num_identity_classes,
+            inf.num_identity_classes,
         );
-        cmp(
-            "audio feature width",
-            self.audio_dim.to_string(),
-            inf.audio_dim.to_string(),
-        );
+        m.check("audio feature width", self.audio_dim, inf.audio_dim);
         if let Some(a) = inf.activation_present {
-            cmp(
-                "activation present",
-                self.activation.is_some().to_string(),
-                a.to_string(),
-            );
+            m.check("activation present", self.activation.is_some(), a);
         }
-        cmp(
+        m.check(
             "norm with parameters",
-            self.norm.is_some_and(|n| n.has_tensors()).to_string(),
-            inf.norm_params_present.to_string(),
+            self.norm.is_some_and(|n| n.has_tensors()),
+            inf.norm_params_present,
         );
-        cmp(
+        m.check(
             "style at the input (style_input)",
-            self.style_input.to_string(),
-            inf.style_input.to_string(),
+            self.style_input,
+            inf.style_input,
         );
-        cmp(
+        m.check(
             "phoneme posterior classes (posterior_classes)",
-            self.posterior_classes.to_string(),
-            inf.posterior_classes.to_string(),
+            self.posterior_classes,
+            inf.posterior_classes,
         );
-        if errs.is_empty() {
-            Ok(())
-        } else {
-            Err(Error::Config(format!(
-                "face model configuration does not match the checkpoint: {}",
-                errs.join("; ")
-            )))
-        }
+        m.into_result("face")
     }
 }
 

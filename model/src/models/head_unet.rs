@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::unet_blocks::{
     apply_act, check_btc, check_frames, infer_levels, level_widths, Activation, FrameLinear,
-    Infusion, Levels, NormKind, PaddingMode, ResampleBlock, TimeEmbedding, WeightMap,
+    Infusion, Levels, Mismatches, NormKind, PaddingMode, ResampleBlock, TimeEmbedding, WeightMap,
 };
 use crate::{Error, Result};
 
@@ -107,65 +107,37 @@ impl HeadUnetConfig {
     /// naming every field that differs.
     pub fn cross_check(&self, w: &WeightMap) -> Result<()> {
         let inf = Self::infer_from_weights(w)?;
-        let mut errs = Vec::new();
-        let mut cmp = |what: &str, cfg: String, found: String| {
-            if cfg != found {
-                errs.push(format!("{what}: config says {cfg}, weights say {found}"));
-            }
-        };
-        cmp("ch (width)", self.ch.to_string(), inf.ch.to_string());
-        cmp(
+        let mut m = Mismatches::default();
+        m.check("ch (width)", self.ch, inf.ch);
+        m.check(
             "ch_multi (levels)",
             format!("{:?}", self.ch_multi),
             format!("{:?}", inf.ch_multi),
         );
-        cmp(
-            "in_channel",
-            self.in_channel.to_string(),
-            inf.in_channel.to_string(),
-        );
-        cmp(
-            "out_channel",
-            self.out_channel.to_string(),
-            inf.out_channel.to_string(),
-        );
-        cmp(
+        m.check("in_channel", self.in_channel, inf.in_channel);
+        m.check("out_channel", self.out_channel, inf.out_channel);
+        m.check(
             "use_identity",
-            self.use_identity.to_string(),
-            inf.identity_classes.is_some().to_string(),
+            self.use_identity,
+            inf.identity_classes.is_some(),
         );
         if let (true, Some(n)) = (self.use_identity, inf.identity_classes) {
-            cmp(
-                "num_identity_classes",
-                self.num_identity_classes.to_string(),
-                n.to_string(),
-            );
+            m.check("num_identity_classes", self.num_identity_classes, n);
         }
-        cmp(
+        m.check(
             "final_activation present",
-            self.final_activation.is_some().to_string(),
-            inf.final_activation_present.to_string(),
+            self.final_activation.is_some(),
+            inf.final_activation_present,
         );
         if let Some(a) = inf.activation_present {
-            cmp(
-                "activation present",
-                self.activation.is_some().to_string(),
-                a.to_string(),
-            );
+            m.check("activation present", self.activation.is_some(), a);
         }
-        cmp(
+        m.check(
             "norm with parameters",
-            self.norm.is_some_and(|n| n.has_tensors()).to_string(),
-            inf.norm_params_present.to_string(),
+            self.norm.is_some_and(|n| n.has_tensors()),
+            inf.norm_params_present,
         );
-        if errs.is_empty() {
-            Ok(())
-        } else {
-            Err(Error::Config(format!(
-                "head model configuration does not match the checkpoint: {}",
-                errs.join("; ")
-            )))
-        }
+        m.into_result("head")
     }
 }
 

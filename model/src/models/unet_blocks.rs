@@ -798,6 +798,32 @@ impl FrameLinear {
     }
 }
 
+/// A configuration compared field by field with what a checkpoint's weights show.
+#[derive(Default)]
+pub(crate) struct Mismatches(Vec<String>);
+
+impl Mismatches {
+    /// Notes `what` when the configuration's value differs from the weights'.
+    pub(crate) fn check(&mut self, what: &str, config: impl ToString, found: impl ToString) {
+        let (config, found) = (config.to_string(), found.to_string());
+        if config != found {
+            self.0
+                .push(format!("{what}: config says {config}, weights say {found}"));
+        }
+    }
+
+    /// Ok when nothing differed, else one error naming every field that did.
+    pub(crate) fn into_result(self, model: &str) -> Result<()> {
+        if self.0.is_empty() {
+            return Ok(());
+        }
+        Err(Error::Config(format!(
+            "{model} model configuration does not match the checkpoint: {}",
+            self.0.join("; ")
+        )))
+    }
+}
+
 /// The encoder's down levels and the decoder's up levels, laid out alike in the face and the
 /// head: per level a resampling block (`{side}.mle_layers.{i}`) and an infusion conv
 /// (`{side}.infusion_layers.{i}{infusion}`) whose input is `infusion_in(width)` channels wide
