@@ -277,11 +277,6 @@ impl<M: WindowModel> Runner<M> {
         Ok(())
     }
 
-    /// The rig chain of the running (or last) segment, if any adapter is on.
-    pub fn rig(&self) -> Option<&AdapterChain> {
-        self.out.rig.as_ref()
-    }
-
     /// The layout the sinks receive: the rig chain's output, else the model's.
     pub fn output_layout(&self) -> Option<Arc<Layout>> {
         match (&self.out.rig, &self.scheduler) {
@@ -327,13 +322,8 @@ impl<M: WindowModel> Runner<M> {
         &self.stats.adaptations
     }
 
-    /// Whether a segment is running (frames are being produced).
-    pub fn is_running(&self) -> bool {
-        self.running.is_some()
-    }
-
     /// Handles one event of `source`.
-    pub fn handle(&mut self, event: Event, source: &mut dyn Source) -> Result<Flow> {
+    fn handle(&mut self, event: Event, source: &mut dyn Source) -> Result<Flow> {
         match event {
             Event::Audio { arrival } => {
                 let x = std::mem::take(&mut self.buf);
@@ -585,4 +575,231 @@ pub fn run_to_end<M: WindowModel, S: Source>(
         return Err(e);
     }
     Ok((stats, parts))
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::VecDeque;
+    use std::time::SystemTime;
+
+    use facecast_protocol::clock::{frame_time, frames_for_samples, SAMPLE_RATE};
+    use facecast_protocol::{GroupKind, Layout};
+
+    use super::*;
+    use crate::plan::{Preset, WindowPlan};
+    use crate::scheduler::WindowRequest;
+    use crate::sink::Recorder;
+    use crate::source::{InputStats, Placement};
+
+    /// Writes each frame's global index into every channel.
+    struct Indexer(Arc<Layout>);
+
+    impl WindowModel for Indexer {
+        fn layout(&self) -> Arc<Layout> {
+            self.0.clone()
+        }
+        fn frame_multiple(&self) -> usize {
+            4
+        }
+        fn generate(&mut self, req: &WindowRequest<'_>, out: &mut [f32]) -> Result<()> {
+            let ch = self.0.len();
+            for (j, f) in out.chunks_mut(ch).enumerate() {
+                f.fill((req.first_frame + j as u64) as f32);
+            }
+            Ok(())
+        }
+        fn reset(&mut self) {}
+        fn reduce_cost(&mut self) -> Option<String> {
+            Some("cheaper".into())
+        }
+    }
+
+    /// A scripted source: events in order (audio as sample counts of a constant signal), the
+    /// n-th segment placed at `index0 = 1000 · n`, and a backlog the test sets.
+    struct Script {
+        events: VecDeque<(Event, usize)>,
+        segments: std::cell::Cell<u64>,
+        backlog_s: f64,
+        skipped: u64,
+        real_time: bool,
+    }
+
+    impl Script {
+        fn new(events: Vec<(Event, usize)>) -> Self {
+            Self {
+                events: events.into(),
+                segments: std::cell::Cell::new(0),
+                backlog_s: 0.0,
+                skipped: 0,
+                real_time: false,
+            }
+        }
+    }
+
+    impl Source for Script {
+        fn next(&mut self, out: &mut Vec<f32>) -> Result<Event> {
+            let Some((e, n)) = self.events.pop_front() else {
+                return Ok(Event::Finished);
+            };
+            out.extend(std::iter::repeat_n(0.1, n));
+            Ok(e)
+        }
+        fn real_time(&self) -> bool {
+            self.real_time
+        }
+        fn backlog_s(&self) -> f64 {
+            self.backlog_s
+        }
+        fn skip_backlog(&mut self) -> u64 {
+            self.backlog_s = 0.0;
+            self.skipped += 8000;
+            8000
+        }
+        fn segment(&self, _offset: u64) -> Segment {
+            let n = self.segments.get();
+            self.segments.set(n + 1);
+            Segment {
+                start: 0,
+                time0: 1000.0 * n as f64 / 30.0,
+                index0: 1000 * n,
+            }
+        }
+        fn place(&self, seg: &Segment, k: u64) -> Placement {
+            Placement {
+                index: seg.index0 + k,
+                time: seg.time0 + frame_time(k),
+                stamp: SystemTime::UNIX_EPOCH,
+            }
+        }
+        fn stats(&self) -> InputStats {
+            InputStats::default()
+        }
+    }
+
+    fn runner() -> Runner<Indexer> {
+        let model = Indexer(Arc::new(Layout::arkit()));
+        let plan = WindowPlan::from_preset(Preset::Balanced, 4).unwrap();
+        let mut r = Runner::new(
+            Some(Scheduler::new(model, plan).unwrap()),
+            StreamOptions::default(),
+        );
+        r.set_recorder(Some(Recorder::for_layout(Layout::arkit()).unwrap()));
+        r
+    }
+
+    /// (index, value of the first channel) of every frame recorded.
+    fn recorded(runner: Runner<Indexer>, source: &Script) -> Vec<(u64, f32)> {
+        let (_, parts) = runner.finish(source);
+        let rec = parts.recorder.unwrap().into_recording();
+        rec.frames()
+            .iter()
+            .map(|f| (f.index(), f.values()[0]))
+            .collect()
+    }
+
+    const SECOND: usize = SAMPLE_RATE as usize;
+
+    #[test]
+    fn an_end_sends_what_is_owed_and_a_restart_drops_it() {
+        let mut src = Script::new(vec![
+            (Event::Audio { arrival: None }, SECOND),
+            (Event::End, 0),
+            (Event::Restart, 0),
+            (Event::Audio { arrival: None }, SECOND * 3 / 4),
+            (Event::Restart, 0),
+            (Event::Audio { arrival: None }, SECOND / 2),
+        ]);
+        let mut r = runner();
+        run(&mut r, &mut src, &AtomicBool::new(false), &mut Fixed).unwrap();
+        let got = recorded(r, &src);
+        let half = frames_for_samples(SECOND as u64 / 2);
+        let owed = frames_for_samples(SECOND as u64 * 3 / 4);
+        // Segment 1: all 30 frames (the end flushes); segment 2: cut at the restart, before its
+        // owed frames; segment 3: every frame, flushed at the end of the input.
+        let first: Vec<(u64, f32)> = (0..30).map(|k| (k, k as f32)).collect();
+        assert_eq!(&got[..30], first.as_slice());
+        let second: Vec<&(u64, f32)> = got.iter().filter(|f| (1000..2000).contains(&f.0)).collect();
+        assert!(
+            !second.is_empty() && (second.len() as u64) < owed,
+            "{second:?}"
+        );
+        let third: Vec<(u64, f32)> = got.iter().copied().filter(|f| f.0 >= 2000).collect();
+        let want: Vec<(u64, f32)> = (0..half).map(|k| (2000 + k, k as f32)).collect();
+        assert_eq!(third, want);
+    }
+
+    #[test]
+    fn no_frames_while_inactive_and_a_stop_still_sends_the_owed_ones() {
+        struct Off;
+        impl Controller<Indexer, Script> for Off {
+            fn refresh(&mut self, runner: &mut Runner<Indexer>, _: &mut Script) {
+                runner.set_active(false);
+            }
+        }
+        let mut src = Script::new(vec![(Event::Audio { arrival: None }, SECOND)]);
+        let mut r = runner();
+        run(&mut r, &mut src, &AtomicBool::new(false), &mut Off).unwrap();
+        assert!(recorded(r, &src).is_empty());
+
+        // Set before the loop starts: the loop ends at once, with nothing owed.
+        let mut src = Script::new(vec![(Event::Audio { arrival: None }, SECOND)]);
+        let mut r = runner();
+        run(&mut r, &mut src, &AtomicBool::new(true), &mut Fixed).unwrap();
+        assert_eq!(r.stats.stopped_by.as_deref(), Some("stopped by the user"));
+        assert!(recorded(r, &src).is_empty());
+    }
+
+    #[test]
+    fn a_backlog_in_real_time_is_skipped_once_and_the_model_made_cheaper() {
+        let mut src = Script::new(vec![
+            (Event::Audio { arrival: None }, SECOND),
+            (Event::Skipped(8000), 0),
+            (Event::Audio { arrival: None }, SECOND / 2),
+        ]);
+        src.real_time = true;
+        src.backlog_s = 5.0;
+        let mut r = runner();
+        run(&mut r, &mut src, &AtomicBool::new(false), &mut Fixed).unwrap();
+        assert_eq!(src.skipped, 8000);
+        let a = r.adaptations().to_vec();
+        assert_eq!(a.len(), 1, "{a:?}");
+        assert!(a[0].action.contains("5.0 s behind") && a[0].action.contains("cheaper"));
+        let (stats, parts) = r.finish(&src);
+        assert_eq!(stats.skipped_audio_samples, 8000);
+        // The skip ends the first segment without its owed frames; the next starts at 0 again.
+        let frames = parts.recorder.unwrap().into_recording();
+        let firsts = frames
+            .frames()
+            .iter()
+            .filter(|f| f.values()[0] == 0.0)
+            .count();
+        assert_eq!(firsts, 2);
+    }
+
+    #[test]
+    fn shaping_scales_the_motion_and_holds_the_head() {
+        use facecast_protocol::Group;
+        let layout = Arc::new(Layout::new(vec![Group::Jaw, Group::Neck]).unwrap());
+        let model = Indexer(layout.clone());
+        let plan = WindowPlan::from_preset(Preset::Balanced, 4).unwrap();
+        let mut r = Runner::new(
+            Some(Scheduler::new(model, plan).unwrap()),
+            StreamOptions::default(),
+        );
+        r.set_recorder(Some(Recorder::for_layout((*layout).clone()).unwrap()));
+        r.set_shaping(Shaping {
+            gain: 0.5,
+            head: false,
+        });
+        let mut src = Script::new(vec![(Event::Audio { arrival: None }, SECOND)]);
+        run(&mut r, &mut src, &AtomicBool::new(false), &mut Fixed).unwrap();
+        let (_, parts) = r.finish(&src);
+        let rec = parts.recorder.unwrap().into_recording();
+        assert_eq!(rec.frames().len(), 30);
+        for f in rec.frames() {
+            let k = f.index() as f32;
+            assert_eq!(f.group(GroupKind::Jaw).unwrap(), &[0.5 * k; 3]);
+            assert_eq!(f.group(GroupKind::Neck).unwrap(), &[0.0; 3]);
+        }
+    }
 }
