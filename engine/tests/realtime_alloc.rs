@@ -4,8 +4,10 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::Ordering;
 
-use facecast_engine::audio::live::{push_block, LiveCounters};
+#[cfg(feature = "live")]
+use facecast_engine::audio::live::push_block;
 use facecast_engine::audio::{sanitize, ChannelSelect};
+use facecast_engine::source::capture::{self, LiveCounters};
 
 struct Counting;
 
@@ -46,6 +48,8 @@ fn the_counter_sees_allocations() {
     assert!(n >= 1);
 }
 
+/// The device callback (cpal's sample conversion around the ring hand-over).
+#[cfg(feature = "live")]
 #[test]
 fn capture_callback_never_allocates() {
     let (mut producer, mut consumer) = rtrb::RingBuffer::<f32>::new(4096);
@@ -81,6 +85,37 @@ fn capture_callback_never_allocates() {
         }
     });
     assert_eq!(n, 0, "the capture callback allocated {n} times");
+    assert!(
+        counters.dropped.load(Ordering::Relaxed) > 0,
+        "drop path not exercised"
+    );
+    assert!(counters.non_finite.load(Ordering::Relaxed) > 0);
+}
+
+/// The backend-independent hand-over, as a paced file's feeder and the device callback run it.
+#[test]
+fn ring_hand_over_never_allocates() {
+    let (mut producer, mut consumer) = rtrb::RingBuffer::<f32>::new(2048);
+    let counters = LiveCounters::default();
+    let mut block: Vec<f32> = (0..256).map(|i| ((i as f32) * 0.01).sin()).collect();
+    block[3] = f32::INFINITY;
+    let n = allocations_in(|| {
+        for round in 0..400 {
+            capture::push_block(
+                &block,
+                1,
+                ChannelSelect::Downmix,
+                &mut producer,
+                &counters,
+                |s| s,
+            );
+            // Drained every tenth block only: the ring also runs full (drop path).
+            if round % 10 == 0 {
+                while consumer.pop().is_ok() {}
+            }
+        }
+    });
+    assert_eq!(n, 0, "the ring hand-over allocated {n} times");
     assert!(
         counters.dropped.load(Ordering::Relaxed) > 0,
         "drop path not exercised"
