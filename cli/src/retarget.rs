@@ -6,7 +6,6 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use facecast_engine::rig::blinks::{BlinkConfig, GazeConfig};
 use facecast_engine::rig::flame_fit::{FitBase, FitConfig};
 use facecast_engine::rig::flame_model::FlameModel;
 use facecast_engine::rig::retarget::{map_from_spec, NameTable};
@@ -46,7 +45,7 @@ pub struct RigArgs {
     #[arg(long)]
     pub blinks: bool,
     /// Blinks per minute at rest (with --blinks).
-    #[arg(long, default_value_t = 17.0)]
+    #[arg(long, default_value_t = facecast_engine::rig::blinks::BlinkConfig::default().rate_per_min)]
     pub blink_rate: f64,
     /// Procedural gaze (fixations, micro-saccades) on FLAME eyes and ARKit eyeLook channels.
     #[arg(long)]
@@ -115,20 +114,11 @@ impl RigArgs {
         if let Some(m) = &self.map {
             cfg.map = Some(map_from_spec(m).context("--map")?);
         }
-        let seed = self.rig_seed.unwrap_or(seed);
-        if self.blinks {
-            cfg.blinks = Some(BlinkConfig {
-                seed,
-                rate_per_min: self.blink_rate,
-                ..BlinkConfig::default()
-            });
-        }
-        if self.gaze {
-            cfg.gaze = Some(GazeConfig {
-                seed: seed.wrapping_add(1),
-                ..GazeConfig::default()
-            });
-        }
+        cfg.set_eyes(
+            self.blinks.then_some(self.blink_rate),
+            self.gaze,
+            self.rig_seed.unwrap_or(seed),
+        );
         let mut sm = SmoothingConfig::default();
         for s in &self.smooth {
             sm.add_smooth(s)?;

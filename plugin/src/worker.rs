@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
-use facecast_engine::rig::blinks::{BlinkConfig, GazeConfig};
+use facecast_engine::rig::blinks::BlinkConfig;
 use facecast_engine::rig::retarget::map_from_spec;
 use facecast_engine::rig::smoothing::SmoothingConfig;
 use facecast_engine::rig::RigConfig;
@@ -158,18 +158,8 @@ impl RigSettings {
         if !self.map.trim().is_empty() {
             cfg.map = Some(map_from_spec(self.map.trim())?);
         }
-        if self.blinks {
-            cfg.blinks = Some(BlinkConfig {
-                seed: self.seed,
-                ..BlinkConfig::default()
-            });
-        }
-        if self.gaze {
-            cfg.gaze = Some(GazeConfig {
-                seed: self.seed.wrapping_add(1),
-                ..GazeConfig::default()
-            });
-        }
+        let rate = BlinkConfig::default().rate_per_min;
+        cfg.set_eyes(self.blinks.then_some(rate), self.gaze, self.seed);
         let mut sm = SmoothingConfig::default();
         if self.smoothing {
             sm.add_smooth("one-euro")?;

@@ -67,6 +67,20 @@ impl RigConfig {
             && self.gaze.is_none()
             && self.smoothing.is_off()
     }
+
+    /// Turns on procedural blinks (at `blink_rate` per minute at rest, when given) and gaze,
+    /// both seeded from `seed` (gaze from `seed + 1`, so the two never share a stream).
+    pub fn set_eyes(&mut self, blink_rate: Option<f64>, gaze: bool, seed: u64) {
+        self.blinks = blink_rate.map(|rate_per_min| BlinkConfig {
+            seed,
+            rate_per_min,
+            ..BlinkConfig::default()
+        });
+        self.gaze = gaze.then(|| GazeConfig {
+            seed: seed.wrapping_add(1),
+            ..GazeConfig::default()
+        });
+    }
 }
 
 /// Per-stream figures of the adapters (written into `--stats`).
