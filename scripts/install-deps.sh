@@ -12,6 +12,7 @@ PACKAGES=(
   libasound2-dev             # ALSA capture (cpal)
   libjack-jackd2-dev jackd2  # JACK capture; the live test runs a JACK server with the dummy backend
   procps                     # pgrep: scripts/test.sh checks that no JACK server is alive
+  python3 python3-pip        # python-osc, a third-party VMC sender and decoder in the tests
 )
 
 SUDO=""
@@ -34,7 +35,7 @@ fi
 if command -v python3 >/dev/null && ! python3 -c "import pythonosc" 2>/dev/null; then
   python3 -m pip install --quiet python-osc 2>/dev/null \
     || python3 -m pip install --quiet --break-system-packages python-osc \
-    || echo "note: python-osc not installed; its protocol test will say it skipped"
+    || echo "note: python-osc not installed; its protocol test skips and the monitor's third-party test fails"
 fi
 
 # numpy and scipy: the FLAME converter test (scripts/flame_convert.py on a synthetic FLAME pickle

@@ -128,12 +128,15 @@ fn to_recording(
         .insert("chunk_starts".into(), serde_json::json!(chunk_starts));
     let mut rec = Recording::new(header)?;
     for (i, row) in values.chunks(layout.len()).enumerate() {
-        rec.push(Frame::new(
+        let mut f = Frame::new(
             layout.clone(),
             i as u64,
             facecast_protocol::frame_time(i as u64),
             row.to_vec(),
-        )?)?;
+        )?;
+        // As the streaming engine's output: ARKit weights in [0, 1].
+        f.clamp_arkit();
+        rec.push(f)?;
     }
     Ok(rec)
 }

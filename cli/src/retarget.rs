@@ -8,11 +8,12 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use facecast_engine::rig::flame_fit::{FitBase, FitConfig};
 use facecast_engine::rig::flame_model::FlameModel;
-use facecast_engine::rig::retarget::{map_from_spec, NameTable};
+use facecast_engine::rig::retarget::map_from_spec;
 use facecast_engine::rig::retarget_fit::{fit_map, Examples};
 use facecast_engine::rig::smoothing::SmoothingConfig;
 use facecast_engine::rig::{apply_to_recording, AdapterChain, FlameSpec, RigConfig};
 use facecast_model::synth::Bundle;
+use facecast_protocol::osc::NameTable;
 use facecast_protocol::{Layout, Recording};
 
 /// Rig adapters between the models and the sinks (all off by default).

@@ -10,29 +10,56 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use facecast_engine::audio::live::{self, LiveOptions};
 use facecast_engine::audio::{read_wav, to_mono, ChannelSelect};
+use facecast_engine::rig::retarget::names_for_map;
 use facecast_engine::run::{self, add_send_report, Fixed, Runner, StreamOptions, StreamStats};
-use facecast_engine::sink::{OscDestination, OscSender, Recorder};
+use facecast_engine::sink::{OscDestination, OscSender, Recorder, SendMode};
 use facecast_engine::source::file::FileSource;
 use facecast_engine::source::ring::RingSource;
 use facecast_engine::source::Source;
 use facecast_engine::{Preset, Scheduler, WindowModel, WindowPlan, CROSSFADE_FRAMES};
 use facecast_model::synth::streaming::{FeatureOptions, StreamingSynth};
-use facecast_protocol::osc::{OscConfig, Profile};
+use facecast_protocol::osc::{ArkitMode, OscConfig, Packing, Profile, ProfileOptions};
 
 use crate::model_args::ModelArgs;
 
 #[derive(Args, Debug, Clone)]
 pub struct OutputArgs {
-    /// OSC destination `[PROFILE@]HOST:PORT`, e.g. `127.0.0.1:9000`, `vmc@127.0.0.1:39539`.
-    /// Repeat for several receivers. PROFILE defaults to --profile.
+    /// Destination `[PROFILE@]HOST:PORT`, e.g. `127.0.0.1:9000`, `vmc@127.0.0.1:39539`,
+    /// `livelink@192.168.1.20:11111`. Repeat for several receivers. PROFILE defaults to
+    /// --profile.
     #[arg(long = "to", value_name = "DEST")]
     pub to: Vec<String>,
-    /// OSC profile for destinations that do not name one: flame, arkit or vmc.
+    /// Profile for destinations that do not name one: flame, arkit, vmc (OSC) or livelink
+    /// (Live Link Face packets for Unreal, port 11111; the subject is --character).
     #[arg(long, default_value = "arkit")]
     pub profile: String,
     /// Character name in the OSC namespace (`/facecast/<character>/...`).
     #[arg(long, default_value = "default")]
     pub character: String,
+    /// When frames leave: `paced` (one every 1/30 s after a constant delay, tagged with the time
+    /// they leave: for receivers that apply the latest value they got) or `burst` (each hop as
+    /// soon as it is computed, tagged with its sound's time: for receivers that buffer by tag).
+    /// With --fast frames always leave at once, tagged "immediately".
+    #[arg(long, default_value = "paced", value_name = "MODE")]
+    pub send: String,
+    /// ARKit profile: one `<ns>/arkit` message of 52 floats (`array`) or one `<ns>/arkit/<name>`
+    /// message per shape (`per-shape`).
+    #[arg(long, default_value = "array", value_name = "MODE")]
+    pub arkit_mode: String,
+    /// `bundled` (time-tagged bundles) or `unbundled` (every message its own datagram, for
+    /// receivers that mishandle bundles).
+    #[arg(long, default_value = "bundled")]
+    pub packing: String,
+    /// Largest datagram in bytes (576..=65507; 1472 fits a LAN's MTU; OscJack reads at most
+    /// 4096).
+    #[arg(long, default_value_t = facecast_protocol::osc::DEFAULT_MAX_DATAGRAM)]
+    pub max_datagram: usize,
+    /// VMC: local position sent with the `Neck` bone, `X,Y,Z` in metres (Unity frame).
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3)]
+    pub vmc_neck_position: Option<[f32; 3]>,
+    /// VMC: local position sent with the `Head` bone, `X,Y,Z` in metres (Unity frame).
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3)]
+    pub vmc_head_position: Option<[f32; 3]>,
     /// Also record every frame (`.json` recording or `.csv`).
     #[arg(long)]
     pub record: Option<PathBuf>,
@@ -113,35 +140,87 @@ pub struct LiveArgs {
     pub model: ModelArgs,
 }
 
-fn parse_profile(s: &str) -> Result<Profile> {
+/// What a `--to` destination reads.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Speaks {
+    Osc(Profile),
+    /// Live Link Face packets (Unreal's own ARKit face source).
+    LiveLink,
+}
+
+fn parse_profile(s: &str) -> Result<Speaks> {
     match s.to_ascii_lowercase().as_str() {
-        "flame" => Ok(Profile::Flame),
-        "arkit" => Ok(Profile::Arkit),
-        "vmc" => Ok(Profile::Vmc),
-        _ => bail!("profile `{s}`: expected flame, arkit or vmc"),
+        "flame" => Ok(Speaks::Osc(Profile::Flame)),
+        "arkit" => Ok(Speaks::Osc(Profile::Arkit)),
+        "vmc" => Ok(Speaks::Osc(Profile::Vmc)),
+        "livelink" => Ok(Speaks::LiveLink),
+        _ => bail!("profile `{s}`: expected flame, arkit, vmc or livelink"),
+    }
+}
+
+/// `X,Y,Z` as three finite floats.
+fn parse_vec3(s: &str) -> std::result::Result<[f32; 3], String> {
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f32>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| format!("`{s}`: {e}"))?;
+    match v[..] {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([x, y, z]),
+        _ => Err(format!("`{s}`: expected three finite numbers X,Y,Z")),
     }
 }
 
 fn destinations(o: &OutputArgs) -> Result<Vec<OscDestination>> {
     let default = parse_profile(&o.profile)?;
     let names = o.rig.name_table()?;
+    let arkit_mode = match o.arkit_mode.as_str() {
+        "array" => ArkitMode::Array,
+        "per-shape" => ArkitMode::PerShape,
+        m => bail!("--arkit-mode `{m}`: expected array or per-shape"),
+    };
+    let packing = match o.packing.as_str() {
+        "bundled" => Packing::Bundled,
+        "unbundled" => Packing::Unbundled,
+        m => bail!("--packing `{m}`: expected bundled or unbundled"),
+    };
     o.to.iter()
         .map(|d| {
-            let (profile, addr) = match d.split_once('@') {
+            let (speaks, addr) = match d.split_once('@') {
                 Some((p, a)) => (parse_profile(p)?, a),
                 None => (default, d.as_str()),
             };
+            let by_name = speaks == Speaks::Osc(Profile::Vmc)
+                || (speaks == Speaks::Osc(Profile::Arkit) && arkit_mode == ArkitMode::PerShape);
+            let receiver = match speaks {
+                Speaks::Osc(Profile::Arkit) => "arkit (array mode)".to_string(),
+                Speaks::Osc(p) => p.to_string(),
+                Speaks::LiveLink => "livelink".to_string(),
+            };
+            let names = names_for_map(&receiver, by_name, names, o.rig.map.as_deref())
+                .with_context(|| format!("--to {d} (--map, --names)"))?;
+            let profile = match speaks {
+                Speaks::LiveLink => return Ok(OscDestination::live_link(addr, &o.character)?),
+                Speaks::Osc(p) => p,
+            };
             let mut cfg = OscConfig::new(profile).with_character(&o.character);
-            if let Some(t) = names {
-                let shape_names = facecast_protocol::osc::ShapeNames {
-                    case: facecast_protocol::osc::NameCase::Camel,
-                    overrides: t.overrides(),
-                };
-                match &mut cfg.profile {
-                    facecast_protocol::osc::ProfileOptions::Vmc(v) => v.names = shape_names,
-                    facecast_protocol::osc::ProfileOptions::Arkit(a) => a.names = shape_names,
-                    facecast_protocol::osc::ProfileOptions::Flame(_) => {}
+            cfg.max_datagram = o.max_datagram;
+            cfg.packing = packing;
+            match &mut cfg.profile {
+                ProfileOptions::Arkit(a) => {
+                    a.mode = arkit_mode;
+                    if let Some(t) = names {
+                        a.names = t.shape_names();
+                    }
                 }
+                ProfileOptions::Vmc(v) => {
+                    v.neck_position = o.vmc_neck_position.unwrap_or(v.neck_position);
+                    v.head_position = o.vmc_head_position.unwrap_or(v.head_position);
+                    if let Some(t) = names {
+                        v.names = t.shape_names();
+                    }
+                }
+                ProfileOptions::Flame(_) => {}
             }
             Ok(OscDestination::new(addr, cfg)?)
         })
@@ -174,6 +253,9 @@ fn run_engine<S: Source>(
     stop: &AtomicBool,
 ) -> Result<StreamStats> {
     let preset: Preset = o.preset.parse()?;
+    // Options are checked before the model loads.
+    let dests = destinations(o)?;
+    let send: SendMode = o.send.parse()?;
     let synth = m.load(Some(preset.steps()))?;
     let model = StreamingSynth::new(
         synth,
@@ -202,9 +284,8 @@ fn run_engine<S: Source>(
     let layout = runner
         .output_layout()
         .context("the scheduler has a layout")?;
-    let dests = destinations(o)?;
     if !dests.is_empty() {
-        runner.set_osc(Some(OscSender::start(dests)?));
+        runner.set_osc(Some(OscSender::start(dests, send)?));
     }
     if o.record.is_some() {
         runner.set_recorder(Some(Recorder::for_layout((*layout).clone())?));

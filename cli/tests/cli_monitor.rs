@@ -119,5 +119,9 @@ fn help_lists_monitor_and_bad_arguments_are_errors() {
         .output()
         .unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown profile `osc`"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("profile `osc`") && err.contains("livelink"),
+        "{err}"
+    );
 }

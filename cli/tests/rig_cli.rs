@@ -12,8 +12,7 @@ use std::time::Duration;
 
 use common::{facecast, model_dir};
 use facecast_engine::rig::flame_fit::{FitBase, FitConfig, FlameFit};
-use facecast_engine::rig::retarget::NameTable;
-use facecast_protocol::osc::{Decoder, OscConfig, ProfileOptions, ShapeNames};
+use facecast_protocol::osc::{Decoder, NameTable, OscConfig, ProfileOptions, ShapeNames};
 use facecast_protocol::{arkit_index, GroupKind, Recording};
 
 /// A 10-vertex FLAME-like model matching the fixture face model's output.

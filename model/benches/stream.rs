@@ -20,6 +20,7 @@ use facecast_engine::metrics::seam_ratio;
 use facecast_engine::run::{add_send_report, run_to_end, Runner, StreamOptions, StreamStats};
 use facecast_engine::sink::osc::{OscDestination, OscSender};
 use facecast_engine::sink::recorder::Recorder;
+use facecast_engine::sink::SendMode;
 use facecast_engine::source::ring::RingSource;
 use facecast_engine::{Preset, Scheduler, WindowModel, WindowPlan, CROSSFADE_FRAMES};
 use facecast_model::diffusion::Sampling;
@@ -140,7 +141,7 @@ fn stream(
     let stop = AtomicBool::new(false);
     // Latency is measured as `facecast stream` reports it: audio arrived → OSC bundle sent.
     let dest = OscDestination::new(&sink_socket(), OscConfig::new(profile)).unwrap();
-    let osc = OscSender::start(vec![dest]).unwrap();
+    let osc = OscSender::start(vec![dest], SendMode::Paced).unwrap();
     let mut runner = Runner::new(Some(sched), StreamOptions::default());
     runner.set_osc(Some(osc));
     runner.set_recorder(Some(rec));

@@ -18,14 +18,20 @@ pub enum ProfileChoice {
     #[id = "vmc"]
     #[name = "VMC"]
     Vmc,
+    /// Unreal's Live Link Face packets (not OSC; default port 11111).
+    #[id = "livelink"]
+    #[name = "Live Link Face"]
+    LiveLink,
 }
 
 impl ProfileChoice {
-    pub fn profile(self) -> Profile {
+    /// The OSC profile, or `None` for Live Link Face.
+    pub fn profile(self) -> Option<Profile> {
         match self {
-            ProfileChoice::Arkit => Profile::Arkit,
-            ProfileChoice::Flame => Profile::Flame,
-            ProfileChoice::Vmc => Profile::Vmc,
+            ProfileChoice::Arkit => Some(Profile::Arkit),
+            ProfileChoice::Flame => Some(Profile::Flame),
+            ProfileChoice::Vmc => Some(Profile::Vmc),
+            ProfileChoice::LiveLink => None,
         }
     }
 }

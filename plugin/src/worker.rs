@@ -8,15 +8,15 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 
 use facecast_engine::rig::blinks::BlinkConfig;
-use facecast_engine::rig::retarget::map_from_spec;
+use facecast_engine::rig::retarget::{map_from_spec, names_for_map};
 use facecast_engine::rig::smoothing::SmoothingConfig;
 use facecast_engine::rig::RigConfig;
 use facecast_engine::run::{self, Controller, Runner, Shaping, StreamOptions};
-use facecast_engine::sink::{OscDestination, OscSender};
+use facecast_engine::sink::{OscDestination, OscSender, SendMode};
 use facecast_engine::source::host::{Control, HostLink, HostSetup, HostSource};
 use facecast_engine::{Error, Preset, Scheduler, WindowModel, WindowPlan};
 use facecast_model::synth::streaming::StreamingSynth;
-use facecast_protocol::osc::OscConfig;
+use facecast_protocol::osc::{OscConfig, Profile, ProfileOptions};
 use nice_plug::prelude::*;
 
 use crate::model::{self, ModelSettings};
@@ -138,8 +138,11 @@ fn engine(
 struct OscSettings {
     host: String,
     port: u16,
-    profile: facecast_protocol::osc::Profile,
+    /// The OSC profile, or `None` for Live Link Face.
+    profile: Option<Profile>,
     character: String,
+    /// The map spec: the `arkit-vrm0` map selects VRM0 names (or is refused).
+    map: String,
 }
 
 /// Rig adapters as the parameters describe them.
@@ -302,6 +305,7 @@ impl PluginControl {
             port: p.osc_port.value().clamp(1, 65535) as u16,
             profile: p.profile.value().profile(),
             character: text.character,
+            map: text.map,
         };
         if self.osc_settings.as_ref() == Some(&osc) {
             return;
@@ -309,8 +313,19 @@ impl PluginControl {
         // The old sender sends what it has queued before the new one starts.
         drop(runner.set_osc(None));
         let target = format!("{}:{}", osc.host.trim(), osc.port);
-        let cfg = OscConfig::new(osc.profile).with_character(&osc.character);
-        match OscDestination::new(&target, cfg).and_then(|d| OscSender::start(vec![d])) {
+        let map = Some(osc.map.trim()).filter(|m| !m.is_empty());
+        let dest = match osc.profile {
+            Some(p) => names_for_map(p.name(), p == Profile::Vmc, None, map).and_then(|names| {
+                let mut cfg = OscConfig::new(p).with_character(&osc.character);
+                if let (ProfileOptions::Vmc(v), Some(t)) = (&mut cfg.profile, names) {
+                    v.names = t.shape_names();
+                }
+                OscDestination::new(&target, cfg)
+            }),
+            None => names_for_map("livelink", false, None, map)
+                .and_then(|_| OscDestination::live_link(&target, &osc.character)),
+        };
+        match dest.and_then(|d| OscSender::start(vec![d], SendMode::Paced)) {
             Ok(s) => {
                 runner.set_osc(Some(s));
                 self.osc_error.clear();

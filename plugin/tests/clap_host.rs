@@ -14,7 +14,7 @@ use clap_util::*;
 use common::*;
 use facecast_engine::Preset;
 use facecast_plugin::latency_samples;
-use facecast_protocol::osc::Profile;
+use facecast_protocol::osc::{NtpTime, Profile};
 
 fn entry() -> PluginEntry {
     entry_at(&clap_bundle())
@@ -97,7 +97,7 @@ fn clap_descriptor_ports_params_latency_and_state() {
     // State: every parameter and text setting round-trips exactly.
     p.set(&[
         ("Preset", 1.0),
-        ("Profile", 0.5),
+        ("Profile", 1.0 / 3.0), // FLAME, the second of four choices
         ("Seed", 1234.0 / 9999.0),
         ("OSC port", port_norm(39539)),
         ("Guidance scale", 0.35),
@@ -253,14 +253,15 @@ fn clap_offline_bounce_sends_every_frame_in_order() {
     );
     assert_eq!(after.len(), second, "frames after the jump");
     assert_consecutive(after, second_first, "after the jump");
-    // Offline, time tags follow the timeline only: exactly 1/30 s apart.
-    for run in [before, after] {
-        for w in run.windows(2) {
-            let a = w[0].time_tag.unwrap().to_system_time();
-            let b = w[1].time_tag.unwrap().to_system_time();
-            let dt = b.duration_since(a).unwrap().as_secs_f64();
-            assert!((dt - 1.0 / 30.0).abs() < 1e-4, "time tags {dt} s apart");
-        }
+    // Offline no wall-clock time belongs to a frame (the render runs faster than real time):
+    // frames leave at once, tagged "immediately"; the header's time is the timeline's.
+    for f in &frames {
+        assert_eq!(
+            f.time_tag,
+            Some(NtpTime::IMMEDIATELY),
+            "frame {}",
+            f.frame.index()
+        );
     }
 }
 
@@ -275,7 +276,7 @@ fn clap_transport_stop_and_play() {
     with_text(&mut p, "transport", "");
     p.set(&[
         ("OSC port", port_norm(rx.port)),
-        ("Profile", 0.5),
+        ("Profile", 1.0 / 3.0), // FLAME, the second of four choices
         ("Preset", 1.0),
         ("Send only while playing", 1.0),
     ]);

@@ -98,6 +98,14 @@ impl Frame {
         Some(&mut self.values[r])
     }
 
+    /// Clamps the ARKit weights (if the layout has them) to [0, 1], the range every ARKit
+    /// receiver assumes (a regression model's weights stray slightly below 0).
+    pub fn clamp_arkit(&mut self) {
+        if let Some(g) = self.group_mut(GroupKind::Arkit) {
+            g.iter_mut().for_each(|v| *v = v.clamp(0.0, 1.0));
+        }
+    }
+
     /// Values of the group named `name` (`"jaw"`, `"arkit"`, ...), if the layout has it.
     pub fn group_by_name(&self, name: &str) -> Option<&[f32]> {
         self.group(GroupKind::from_name(name)?)

@@ -9,6 +9,8 @@
 //! - [`recording::Recording`]: header + frames, JSON and CSV, bit-exact round trips.
 //! - [`osc`]: the `flame`, `arkit` and `vmc` OSC profiles, encode and decode (wire format in
 //!   PROTOCOL.md at the repository root).
+//! - [`livelink`]: Live Link Face packets (Unreal's iPhone face-capture UDP format), encode
+//!   and decode.
 
 #![warn(missing_docs)]
 
@@ -18,6 +20,7 @@ pub mod dataset;
 pub mod error;
 pub mod frame;
 pub mod layout;
+pub mod livelink;
 pub mod osc;
 pub mod recording;
 
@@ -28,4 +31,5 @@ pub use clock::{frame_time, FPS, SAMPLE_RATE};
 pub use error::{Error, Result};
 pub use frame::Frame;
 pub use layout::{Group, GroupKind, Layout};
+pub use livelink::LiveLinkPacket;
 pub use recording::{ModelIdentity, Recording, RecordingHeader};

@@ -8,12 +8,12 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use facecast_engine::run::{self, run_to_end, Runner, StreamOptions};
-use facecast_engine::sink::{OscDestination, OscSender, Recorder};
+use facecast_engine::sink::{OscDestination, OscSender, Recorder, SendMode};
 use facecast_engine::source::file::FileSource;
 use facecast_engine::source::ring::RingSource;
 use facecast_engine::source::Source;
 use facecast_engine::{Preset, Scheduler, WindowModel, WindowPlan, WindowRequest};
-use facecast_protocol::osc::{Decoder, OscConfig};
+use facecast_protocol::osc::{Decoder, NtpTime, OscConfig};
 use facecast_protocol::{GroupKind, Layout};
 
 struct EnergyJaw {
@@ -93,7 +93,7 @@ fn run_to_socket(pacing: Pacing, rate: u32, secs: f64) -> (Vec<u64>, run::Stream
     let plan = WindowPlan::from_preset(Preset::Balanced, model.frame_multiple()).unwrap();
     let sched = Scheduler::new(model, plan).unwrap();
     let dest = OscDestination::new(&format!("127.0.0.1:{port}"), OscConfig::arkit()).unwrap();
-    let osc = OscSender::start(vec![dest]).unwrap();
+    let osc = OscSender::start(vec![dest], SendMode::Paced).unwrap();
     let rec = Recorder::for_layout(Layout::arkit()).unwrap();
     let receiver = std::thread::spawn(move || {
         let mut dec = Decoder::new(OscConfig::arkit().decoder()).unwrap();
@@ -115,10 +115,28 @@ fn run_to_socket(pacing: Pacing, rate: u32, secs: f64) -> (Vec<u64>, run::Stream
     let rec = parts.recorder.unwrap();
     let got = receiver.join().unwrap();
     assert_eq!(rec.recording().frames().len() as u64, stats.frames);
-    // Time tags rise by one frame period.
-    for w in got.windows(2) {
-        let (a, b) = (w[0].1.unwrap().as_secs_f64(), w[1].1.unwrap().as_secs_f64());
-        assert!(((b - a) - 1.0 / 30.0).abs() < 1e-3, "time tags {a} → {b}");
+    match pacing {
+        // Frames of a file read as fast as possible belong to no wall-clock time.
+        Pacing::AsFastAsPossible => {
+            assert!(got.iter().all(|g| g.1 == Some(NtpTime::IMMEDIATELY)))
+        }
+        // Paced: tagged with when they leave, never closer than 22 ms (the shared delay
+        // falls by at most a third of a frame per frame while the first window's extra delay
+        // is worked off), a frame period apart in the median of the last second.
+        Pacing::RealTime => {
+            let gaps: Vec<f64> = got
+                .windows(2)
+                .map(|w| w[1].1.unwrap().as_secs_f64() - w[0].1.unwrap().as_secs_f64())
+                .collect();
+            assert!(gaps.iter().all(|g| *g > 0.022 - 1e-4), "{gaps:?}");
+            let mut last: Vec<f64> = gaps[gaps.len() - 30..].to_vec();
+            last.sort_by(f64::total_cmp);
+            let median = last[last.len() / 2];
+            assert!(
+                (median - 1.0 / 30.0).abs() < 1e-3,
+                "median gap {median}: {gaps:?}"
+            );
+        }
     }
     (got.into_iter().map(|g| g.0).collect(), stats)
 }
@@ -133,9 +151,9 @@ fn file_as_fast_as_possible_sends_every_frame_in_order() {
 
 #[test]
 fn paced_file_measures_latency_and_sends_every_frame() {
-    let (indices, stats) = run_to_socket(Pacing::RealTime, 48_000, 2.0);
-    assert_eq!(stats.frames, 60);
-    assert_eq!(indices, (0..60).collect::<Vec<_>>());
+    let (indices, stats) = run_to_socket(Pacing::RealTime, 48_000, 4.0);
+    assert_eq!(stats.frames, 120);
+    assert_eq!(indices, (0..120).collect::<Vec<_>>());
     let p50 = stats.latency_ms_p50.unwrap();
     // Balanced buffers (H − 1 + L) = 5 frames ≈ 167 ms at worst; the median frame waits less.
     assert!(p50 > 0.0 && p50 < 1_000.0, "p50 {p50} ms");

@@ -4,7 +4,7 @@
 //!
 //! - [`flame_model`]: the user's converted FLAME file; [`flame_fit`]: FLAME expression + jaw from
 //!   vertices (the official 3DiFACE face model's output);
-//! - [`retarget`]: linear maps between layouts (JSON/CSV) and receiver name tables;
+//! - [`retarget`]: linear maps between layouts (JSON/CSV);
 //!   [`retarget_fit`]: such maps learned from paired examples;
 //! - [`blinks`]: procedural blinks and gaze; [`smoothing`]: One Euro and minimum hold.
 //!

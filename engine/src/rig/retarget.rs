@@ -1,7 +1,7 @@
 //! Linear retargeting from any layout to any other: `y = clamp(M x + c)`, with rows and columns
 //! named by channel (`arkit.jawOpen`, `expression.3`, `jaw.x`; see
-//! `facecast_protocol::Group::channel_name`), read from JSON or CSV. Also the blendshape name
-//! tables receivers use (ARKit camelCase, Perfect Sync PascalCase, VRM0 presets).
+//! `facecast_protocol::Group::channel_name`), read from JSON or CSV. The blendshape name tables
+//! receivers use (ARKit, Perfect Sync, VRM0 presets) are `facecast_protocol::osc::NameTable`.
 //!
 //! JSON:
 //! ```json
@@ -22,7 +22,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
 
-use facecast_protocol::{arkit_pascal_name, Frame, Group, GroupKind, Layout, ARKIT_NAMES};
+use facecast_protocol::osc::{NameTable, VRM0_VOWELS};
+use facecast_protocol::{Frame, Group, GroupKind, Layout, ARKIT_NAMES};
 use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
@@ -410,71 +411,6 @@ impl LinearMap {
     }
 }
 
-/// Names a receiver knows the 52 ARKit shapes by.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum NameTable {
-    /// Apple's identifiers: `jawOpen`.
-    Arkit,
-    /// VRM Perfect Sync clips and Unreal's `EARFaceBlendShape`: `JawOpen`.
-    PerfectSync,
-    /// VRM0 presets: the blink shapes are sent as `Blink_L`/`Blink_R` and the vowel shapes of
-    /// [`VRM0_VOWELS`] as `A I U E O` (use with the `arkit-vrm0` map, which fills them).
-    Vrm0,
-}
-
-/// The ARKit slot each VRM0 vowel preset is carried in by the `arkit-vrm0` map and sent as.
-pub const VRM0_VOWELS: [(&str, &str); 5] = [
-    ("jawOpen", "A"),
-    ("mouthStretchLeft", "I"),
-    ("mouthPucker", "U"),
-    ("mouthStretchRight", "E"),
-    ("mouthFunnel", "O"),
-];
-
-impl std::str::FromStr for NameTable {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<NameTable> {
-        match s.to_ascii_lowercase().as_str() {
-            "arkit" | "camel" => Ok(NameTable::Arkit),
-            "perfect-sync" | "perfectsync" | "pascal" => Ok(NameTable::PerfectSync),
-            "vrm0" => Ok(NameTable::Vrm0),
-            _ => Err(Error::InvalidInput(format!(
-                "name table `{s}`: expected arkit, perfect-sync or vrm0"
-            ))),
-        }
-    }
-}
-
-impl NameTable {
-    /// The name sent for ARKit shape `i` (canonical order).
-    pub fn name(self, i: usize) -> Option<String> {
-        let canonical = *ARKIT_NAMES.get(i)?;
-        match self {
-            NameTable::Arkit => Some(canonical.to_string()),
-            NameTable::PerfectSync => arkit_pascal_name(i),
-            NameTable::Vrm0 => Some(match canonical {
-                "eyeBlinkLeft" => "Blink_L".to_string(),
-                "eyeBlinkRight" => "Blink_R".to_string(),
-                _ => match VRM0_VOWELS.iter().find(|(c, _)| *c == canonical) {
-                    Some((_, v)) => v.to_string(),
-                    None => arkit_pascal_name(i)?,
-                },
-            }),
-        }
-    }
-
-    /// Canonical ARKit name → sent name, for every shape whose name differs from the camelCase
-    /// one (the form of `facecast_protocol::osc::ShapeNames::overrides`).
-    pub fn overrides(self) -> BTreeMap<String, String> {
-        (0..ARKIT_NAMES.len())
-            .filter_map(|i| {
-                let n = self.name(i)?;
-                (n != ARKIT_NAMES[i]).then(|| (ARKIT_NAMES[i].to_string(), n))
-            })
-            .collect()
-    }
-}
-
 /// A map as users name one: `builtin:NAME` (see [`builtin_map`]) or a JSON/CSV file.
 pub fn map_from_spec(spec: &str) -> Result<MapFile> {
     if let Some(name) = spec.strip_prefix("builtin:") {
@@ -485,6 +421,42 @@ pub fn map_from_spec(spec: &str) -> Result<MapFile> {
         });
     }
     MapFile::read(std::path::Path::new(spec))
+}
+
+/// The spec of the built-in map that fills VRM0 presets into ARKit slots.
+pub const VRM0_MAP: &str = "builtin:arkit-vrm0";
+
+/// The blendshape names a receiver gets, given the names asked for and the map spec. The
+/// [`VRM0_MAP`] fills VRM0 presets into ARKit slots (jawOpen carries "A"), which only a
+/// receiver that takes shapes `by_name` can tell apart: there it selects the VRM0 names, and it
+/// is refused where shapes go by position. VRM0 names without a map are refused too (they
+/// would relabel unmapped ARKit motion). `receiver` names the receiver in the messages.
+pub fn names_for_map(
+    receiver: &str,
+    by_name: bool,
+    names: Option<NameTable>,
+    map: Option<&str>,
+) -> Result<Option<NameTable>> {
+    let refuse = |why: String| Err(Error::Config(why));
+    match (map == Some(VRM0_MAP), names) {
+        (true, _) if !by_name => refuse(format!(
+            "the map {VRM0_MAP} puts VRM0 presets (A I U E O, Blink_L/R) in ARKit slots, and a \
+             {receiver} receiver takes shapes by position, so it would read \"A\" as jawOpen: \
+             send to a vmc receiver, or arkit in per-shape mode, which get them by their VRM0 \
+             names"
+        )),
+        (true, None | Some(NameTable::Vrm0)) => Ok(Some(NameTable::Vrm0)),
+        (true, Some(other)) => refuse(format!(
+            "the map {VRM0_MAP} fills VRM0 presets, but the {} names would send them under \
+             ARKit names (jawOpen would carry \"A\"): use the vrm0 names or none",
+            other.label()
+        )),
+        (false, Some(NameTable::Vrm0)) if map.is_none() => refuse(format!(
+            "the vrm0 names send jawOpen as \"A\", mouthPucker as \"U\", …, which is right \
+             only for motion mapped to VRM0 presets: add the map {VRM0_MAP}"
+        )),
+        (false, names) => Ok(names),
+    }
 }
 
 /// Built-in maps by name: `arkit-vrm0` (ARKit-52 → VRM0 presets carried in ARKit slots, see
@@ -570,13 +542,21 @@ mod tests {
     }
 
     #[test]
-    fn name_tables() {
-        assert_eq!(NameTable::PerfectSync.name(17).unwrap(), "JawOpen");
-        assert_eq!(NameTable::Vrm0.name(0).unwrap(), "Blink_L");
-        assert_eq!(NameTable::Vrm0.name(17).unwrap(), "A");
-        assert_eq!(NameTable::Vrm0.name(20).unwrap(), "U");
-        assert_eq!(NameTable::Arkit.overrides().len(), 0);
-        assert_eq!(NameTable::PerfectSync.overrides().len(), 52);
-        assert!("vrm1".parse::<NameTable>().is_err());
+    fn the_vrm0_map_selects_vrm0_names_where_shapes_go_by_name_only() {
+        let n = |by_name, names, map| names_for_map("x", by_name, names, map);
+        assert_eq!(
+            n(true, None, Some(VRM0_MAP)).unwrap(),
+            Some(NameTable::Vrm0)
+        );
+        let vrm0 = Some(NameTable::Vrm0);
+        assert_eq!(n(true, vrm0, Some(VRM0_MAP)).unwrap(), vrm0);
+        assert!(n(false, None, Some(VRM0_MAP)).is_err());
+        assert!(n(true, Some(NameTable::PerfectSync), Some(VRM0_MAP)).is_err());
+        assert!(n(true, vrm0, None).is_err());
+        // Another map with VRM0 names is the user's choice; no map and no names pass.
+        assert_eq!(n(true, vrm0, Some("my-map.json")).unwrap(), vrm0);
+        assert_eq!(n(false, None, None).unwrap(), None);
+        let ps = Some(NameTable::PerfectSync);
+        assert_eq!(n(false, ps, Some("builtin:arkit-flame-jaw")).unwrap(), ps);
     }
 }

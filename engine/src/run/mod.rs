@@ -17,11 +17,12 @@ use std::time::{Duration, Instant};
 use facecast_protocol::{Frame, GroupKind, Layout};
 
 pub use catch_up::CatchUp;
+pub(crate) use stats::percentile;
 pub use stats::{add_send_report, rss_kb, Adaptation, StreamStats};
 
 use crate::rig::{AdapterChain, RigConfig};
 use crate::scheduler::{Committed, Scheduler, WindowModel};
-use crate::sink::{OscSender, Recorder};
+use crate::sink::{OscSender, Recorder, Timing};
 use crate::source::{Arrival, Event, Segment, Source};
 use crate::{Error, Result};
 
@@ -77,6 +78,8 @@ impl Shaping {
         if self.gain != 1.0 {
             frame.values_mut().iter_mut().for_each(|v| *v *= self.gain);
         }
+        // Weights go out in their range whatever the gain (the rig adapters keep it).
+        frame.clamp_arkit();
         if !self.head {
             for kind in [GroupKind::Global, GroupKind::Neck] {
                 if let Some(g) = frame.group_mut(kind) {
@@ -170,10 +173,15 @@ impl Outputs {
             }
         }
         if let Some(o) = self.osc.as_mut() {
-            if self.wait_for_sender {
-                o.send_waiting(frame, placed.stamp, c.audio_ready);
+            let timing = if source.real_time() {
+                Timing::At(placed.stamp)
             } else {
-                o.send(frame, placed.stamp, c.audio_ready);
+                Timing::Immediate
+            };
+            if self.wait_for_sender {
+                o.send_waiting(frame, timing, c.audio_ready);
+            } else {
+                o.send(frame, timing, c.audio_ready);
             }
         }
         self.frames += 1;
@@ -677,13 +685,15 @@ mod tests {
     }
 
     fn runner() -> Runner<Indexer> {
-        let model = Indexer(Arc::new(Layout::arkit()));
+        // Jaw values are not clamped, so the index survives the shaping.
+        let layout = Layout::new(vec![facecast_protocol::Group::Jaw]).unwrap();
+        let model = Indexer(Arc::new(layout.clone()));
         let plan = WindowPlan::from_preset(Preset::Balanced, 4).unwrap();
         let mut r = Runner::new(
             Some(Scheduler::new(model, plan).unwrap()),
             StreamOptions::default(),
         );
-        r.set_recorder(Some(Recorder::for_layout(Layout::arkit()).unwrap()));
+        r.set_recorder(Some(Recorder::for_layout(layout).unwrap()));
         r
     }
 
@@ -774,6 +784,32 @@ mod tests {
             .filter(|f| f.values()[0] == 0.0)
             .count();
         assert_eq!(firsts, 2);
+    }
+
+    #[test]
+    fn arkit_weights_leave_in_range_whatever_the_model_says() {
+        use facecast_protocol::Group;
+        // The index (0, 1, 2, …) in every channel: ARKit weights above 1 are clamped, the jaw
+        // keeps its value.
+        let layout = Arc::new(Layout::new(vec![Group::Jaw, Group::Arkit]).unwrap());
+        let model = Indexer(layout.clone());
+        let plan = WindowPlan::from_preset(Preset::Balanced, 4).unwrap();
+        let mut r = Runner::new(
+            Some(Scheduler::new(model, plan).unwrap()),
+            StreamOptions::default(),
+        );
+        r.set_recorder(Some(Recorder::for_layout((*layout).clone()).unwrap()));
+        let mut src = Script::new(vec![(Event::Audio { arrival: None }, 16_000)]);
+        run(&mut r, &mut src, &AtomicBool::new(false), &mut Fixed).unwrap();
+        let (_, parts) = r.finish(&src);
+        let rec = parts.recorder.unwrap();
+        let frames = rec.recording().frames();
+        assert_eq!(frames.len(), 30);
+        for f in frames {
+            assert_eq!(f.group(GroupKind::Jaw).unwrap()[0], f.index() as f32);
+            let w = f.group(GroupKind::Arkit).unwrap();
+            assert!(w.iter().all(|v| *v == (f.index() as f32).min(1.0)), "{w:?}");
+        }
     }
 
     #[test]

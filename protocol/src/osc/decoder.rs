@@ -1,4 +1,6 @@
-//! Datagrams → frames, reassembling frames that were split over several datagrams.
+//! Datagrams → frames, reassembling frames that were split over several datagrams
+//! ([`Decoder`], facecast's own streams: frame header required). Streams of other senders go
+//! through [`super::LenientDecoder`].
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -6,7 +8,7 @@ use std::sync::Arc;
 use rosc::{OscMessage, OscPacket};
 
 use super::config::{validate_namespace, DecoderConfig, Profile};
-use super::names::ResolvedNames;
+use super::names::{NameMatching, ResolvedNames};
 use super::ntp::NtpTime;
 use super::packet::{decode_packet, Header};
 use super::{arkit, flame, vmc};
@@ -54,21 +56,28 @@ struct Pending {
 /// Decodes the datagrams of one profile into frames. Feed it every datagram received;
 /// malformed ones return an error (and are counted) without disturbing other frames.
 pub struct Decoder {
-    config: DecoderConfig,
-    names: ResolvedNames,
+    pub(super) config: DecoderConfig,
+    pub(super) names: ResolvedNames,
     pending: BTreeMap<u64, Pending>,
     unbundled: Option<Pending>,
     last_layout: Option<Arc<Layout>>,
-    stats: DecoderStats,
+    pub(super) stats: DecoderStats,
 }
 
 impl Decoder {
     /// A decoder for `config`. Errors if the namespace or name map is invalid.
     pub fn new(config: DecoderConfig) -> Result<Decoder> {
+        Decoder::with_matching(config, NameMatching::Configured)
+    }
+
+    /// A decoder for `config` that recognises shape names as `matching` says
+    /// ([`NameMatching::AnySet`]: also the names of every [`super::NameTable`], so a stream sent
+    /// with `vrm0` names decodes without knowing that). Otherwise the same as [`Decoder::new`].
+    pub fn with_matching(config: DecoderConfig, matching: NameMatching) -> Result<Decoder> {
         if let Some(ns) = &config.namespace {
             validate_namespace(ns)?;
         }
-        let names = config.names.resolve()?;
+        let names = config.names.resolve()?.with_matching(matching);
         Ok(Decoder {
             config,
             names,
@@ -87,7 +96,19 @@ impl Decoder {
     /// Decode one datagram. Returns the frame it completes, if any.
     pub fn push(&mut self, datagram: &[u8]) -> Result<Option<DecodedFrame>> {
         self.stats.datagrams += 1;
-        match self.push_inner(datagram) {
+        let r = decode_packet(datagram).and_then(|p| self.push_inner(p));
+        self.count(r)
+    }
+
+    /// [`Decoder::push`] of a datagram already decoded by [`decode_packet`].
+    pub(super) fn push_parsed(&mut self, packet: OscPacket) -> Result<Option<DecodedFrame>> {
+        self.stats.datagrams += 1;
+        let r = self.push_inner(packet);
+        self.count(r)
+    }
+
+    fn count(&mut self, r: Result<Option<DecodedFrame>>) -> Result<Option<DecodedFrame>> {
+        match r {
             Ok(Some(f)) => {
                 self.stats.frames += 1;
                 Ok(Some(f))
@@ -100,8 +121,8 @@ impl Decoder {
         }
     }
 
-    fn push_inner(&mut self, datagram: &[u8]) -> Result<Option<DecodedFrame>> {
-        match decode_packet(datagram)? {
+    fn push_inner(&mut self, packet: OscPacket) -> Result<Option<DecodedFrame>> {
+        match packet {
             OscPacket::Bundle(b) => {
                 let mut messages = Vec::with_capacity(b.content.len());
                 for p in b.content {
@@ -181,8 +202,13 @@ impl Decoder {
         }
     }
 
+    /// Whether an unbundled frame is being collected (its header came, parts are missing).
+    pub(super) fn collecting_unbundled(&self) -> bool {
+        self.unbundled.is_some()
+    }
+
     /// `Ok(Some(ns))` if `addr` is a frame header address (`ns` is the flame/arkit namespace).
-    fn header_namespace(&self, addr: &str) -> Result<Option<Option<String>>> {
+    pub(super) fn header_namespace(&self, addr: &str) -> Result<Option<Option<String>>> {
         match self.config.profile {
             Profile::Vmc => Ok((addr == vmc::HEADER_ADDR).then_some(None)),
             Profile::Flame | Profile::Arkit => {

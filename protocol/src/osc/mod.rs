@@ -33,6 +33,7 @@ mod config;
 mod decoder;
 mod encoder;
 mod flame;
+mod lenient;
 mod names;
 mod ntp;
 mod packet;
@@ -45,6 +46,13 @@ pub use config::{
 };
 pub use decoder::{DecodedFrame, Decoder, DecoderStats};
 pub use encoder::Encoder;
-pub use names::{NameCase, ShapeNames};
+pub use lenient::{
+    LenientDecoder, LenientStats, Problem, ProblemKind, Received, ReceivedFrame, MAX_NAME_BYTES,
+    MAX_PROBLEMS_PER_DATAGRAM, MAX_UNMAPPED_NAMES,
+};
+pub use names::{
+    shape_index_any, NameCase, NameMatching, NameTable, ShapeNames, VRM0_BLINKS,
+    VRM0_PRESETS_WITHOUT_SLOT, VRM0_VOWELS,
+};
 pub use ntp::NtpTime;
 pub use packet::{decode_packet, MAX_BUNDLE_DEPTH};
