@@ -12,6 +12,8 @@ use facecast_model::synth::bundle::{
 use facecast_model::synth::{Holistic, SynthOptions};
 use facecast_protocol::{Group, Layout};
 
+use crate::output;
+
 #[derive(Args, Debug)]
 pub struct BundleArgs {
     /// Face model manifest (from `facecast convert`), with its embedded Wav2Vec2.
@@ -100,6 +102,20 @@ fn relative(target: &Path, from: &Path) -> PathBuf {
 }
 
 pub fn run(a: BundleArgs) -> Result<()> {
+    let out = &a.out;
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    // The bundle's temporary file, next to it, is created first (an unwritable -o fails at once).
+    let mut inputs = vec![
+        ("--face", a.face.as_path()),
+        ("--audio-encoder", &a.audio_encoder),
+    ];
+    inputs.extend(a.head.as_deref().map(|h| ("--head", h)));
+    inputs.extend(a.template.as_deref().map(|t| ("--template", t)));
+    let mut file = output::create_all(&[("-o", out)], &inputs)?
+        .pop()
+        .context("the output file")?;
     let fm = ModelManifest::read(&a.face)?;
     let face = fm
         .face
@@ -122,11 +138,9 @@ pub fn run(a: BundleArgs) -> Result<()> {
             face.out_channel
         ),
     };
-    let out = &a.out;
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    // Write next to the final path so relative paths resolve, then check it loads.
+    // Written next to the final path (so relative paths resolve) as the temporary file, checked
+    // to load from there, and only then renamed onto -o: a bundle that does not load never
+    // replaces a good one.
     let b = Bundle {
         format: BUNDLE_FORMAT.into(),
         version: BUNDLE_VERSION,
@@ -143,10 +157,13 @@ pub fn run(a: BundleArgs) -> Result<()> {
         stream_window: a.stream_window,
         offline_steps: a.offline_steps.clone(),
     };
-    b.write(out)?;
+    serde_json::to_writer_pretty(&mut file, &b)
+        .map_err(std::io::Error::from)
+        .and_then(|()| file.sync())
+        .with_context(|| format!("writing {}", out.display()))?;
     let check = b.offline_sampling(0.0).and_then(|sampling| {
         Holistic::load(
-            out,
+            file.temp_path(),
             SynthOptions {
                 sampling,
                 guidance: a.guidance,
@@ -157,9 +174,12 @@ pub fn run(a: BundleArgs) -> Result<()> {
         )
     });
     if let Err(e) = check {
-        let _ = std::fs::remove_file(out);
-        return Err(anyhow::Error::new(e).context("the bundle does not load"));
+        return Err(anyhow::Error::new(e).context(format!(
+            "the bundle does not load; {} is left as it was",
+            out.display()
+        )));
     }
+    file.commit()?;
     println!("wrote {}", out.display());
     Ok(())
 }

@@ -4,6 +4,7 @@ mod bundle;
 mod convert;
 mod model_args;
 mod monitor;
+mod output;
 mod plot;
 mod render;
 mod retarget;

@@ -4,7 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use facecast_model::diffusion::Sampling;
+use facecast_model::diffusion::{Sampling, StepSubset};
+use facecast_model::models::manifest::limits::DIFFUSION_STEPS;
+use facecast_model::synth::bundle::{GUIDANCE_RANGE, MAX_IDENTITY};
 use facecast_model::synth::{Bundle, Holistic, SynthOptions};
 
 #[derive(Args, Debug, Clone)]
@@ -16,19 +18,21 @@ pub struct ModelArgs {
     #[arg(long, default_value_t = 10)]
     pub seed: u64,
     /// Classifier-free guidance scale s (uncond + s·(cond − uncond)); below 1 = more diverse.
-    /// Default: the bundle's (0.5 for 3DiFACE).
-    #[arg(long)]
+    /// 0 to 10. Default: the bundle's (0.5 for 3DiFACE).
+    #[arg(long, value_parser = parse_guidance)]
     pub guidance: Option<f64>,
-    /// Diffusion steps: `full` (all T, as the authors), `N` (respaced to N steps), `ddimN`.
+    /// Diffusion steps: `full` (all T, as the authors), `N` (respaced to N steps), `ddimN`
+    /// (N at most the model's T, itself at most 10000).
     /// Default offline: the bundle's `offline_steps` (50 for the default model), else `full`;
     /// when streaming: the preset's count.
-    #[arg(long)]
+    #[arg(long, value_parser = parse_steps)]
     pub steps: Option<String>,
     /// DDIM eta (with `--steps ddimN`): 0 = deterministic, 1 = as noisy as DDPM.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = parse_eta)]
     pub eta: f64,
-    /// Speaking style (identity class). Default: the bundle's.
-    #[arg(long)]
+    /// Speaking style (identity class, below the model's count of styles). Default: the
+    /// bundle's.
+    #[arg(long, value_parser = parse_identity)]
     pub identity: Option<usize>,
     /// Leave the head still (no head model).
     #[arg(long)]
@@ -39,6 +43,61 @@ pub struct ModelArgs {
     /// Needs a CPU with AMX-BF16 (Sapphire Rapids or later); elsewhere it warns and stays f32.
     #[arg(long, value_enum, default_value_t = Precision::F32)]
     pub precision: Precision,
+}
+
+/// A finite number in `range` (clap names the option in its error).
+fn in_range(s: &str, range: std::ops::RangeInclusive<f64>) -> std::result::Result<f64, String> {
+    let v: f64 = s.trim().parse().map_err(|e| format!("`{s}`: {e}"))?;
+    if range.contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!(
+            "{} is outside the accepted {}..={}",
+            s.trim(),
+            range.start(),
+            range.end()
+        ))
+    }
+}
+
+fn parse_guidance(s: &str) -> std::result::Result<f64, String> {
+    in_range(s, GUIDANCE_RANGE)
+}
+
+fn parse_identity(s: &str) -> std::result::Result<usize, String> {
+    let v: usize = s.trim().parse().map_err(|e| format!("`{s}`: {e}"))?;
+    if v <= MAX_IDENTITY {
+        Ok(v)
+    } else {
+        Err(format!("{v} is outside the accepted 0..={MAX_IDENTITY}"))
+    }
+}
+
+fn parse_eta(s: &str) -> std::result::Result<f64, String> {
+    in_range(s, 0.0..=1.0)
+}
+
+/// `--steps` asking for at most the most steps any model may have (a malformed value is
+/// reported when the sampling is built, [`ModelArgs::sampling`]).
+fn parse_steps(s: &str) -> std::result::Result<String, String> {
+    let Ok(sampling) = Sampling::parse(s, 0.0) else {
+        return Ok(s.to_string());
+    };
+    let most = *DIFFUSION_STEPS.end();
+    let counts: Vec<usize> = match &sampling {
+        Sampling::Full => vec![],
+        Sampling::Respaced { steps } | Sampling::Ddim { steps, .. } => match steps {
+            StepSubset::Count(n) | StepSubset::DdimStride(n) => vec![*n],
+            StepSubset::Sections(v) | StepSubset::List(v) => v.clone(),
+        },
+    };
+    let total = counts.iter().fold(0usize, |a, n| a.saturating_add(*n));
+    if total > most {
+        return Err(format!(
+            "`{s}` asks for {total} steps, more than the {most} any model may have"
+        ));
+    }
+    Ok(s.to_string())
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -145,6 +204,42 @@ mod tests {
             .sampling(&bundle, None)
             .unwrap_err();
         assert!(format!("{e:#}").starts_with("--steps: "), "{e:#}");
+    }
+
+    #[test]
+    fn model_options_out_of_range_are_refused_naming_the_option() {
+        let err = |a: &[&str]| match Cli::try_parse_from([&["t"], a].concat()) {
+            Ok(_) => panic!("{a:?} accepted"),
+            Err(e) => e.to_string(),
+        };
+        for (args, want) in [
+            (
+                &["--guidance", "1e30"][..],
+                "invalid value '1e30' for '--guidance <GUIDANCE>': 1e30 is outside the accepted 0..=10",
+            ),
+            (&["--guidance=-0.5"], "-0.5 is outside the accepted 0..=10"),
+            (&["--guidance", "nan"], "'--guidance <GUIDANCE>'"),
+            (&["--eta", "2"], "'--eta <ETA>': 2 is outside the accepted 0..=1"),
+            (
+                &["--steps", "1000000000"],
+                "'--steps <STEPS>': `1000000000` asks for 1000000000 steps, more than the 10000",
+            ),
+            (&["--steps", "ddim20000"], "'--steps <STEPS>'"),
+            (&["--steps", "5000,6000"], "asks for 11000 steps"),
+            (
+                &["--identity", "100000"],
+                "'--identity <IDENTITY>': 100000 is outside the accepted 0..=4095",
+            ),
+            (&["--seed=-1"], "'--seed <SEED>'"),
+        ] {
+            let e = err(args);
+            assert!(e.contains(want), "{args:?}: {e}");
+        }
+        let ok = Cli::try_parse_from(["t", "--guidance", "10", "--eta", "1", "--steps", "ddim50"])
+            .unwrap()
+            .m;
+        assert_eq!((ok.guidance, ok.eta), (Some(10.0), 1.0));
+        assert_eq!(ok.steps.as_deref(), Some("ddim50"));
     }
 
     #[test]

@@ -29,8 +29,10 @@ pub struct MonitorArgs {
     /// UDP port to listen on (VMC: 39539 as a Marionette, 39540 as a Performer).
     #[arg(long)]
     pub port: u16,
-    /// Local address to bind.
-    #[arg(long, default_value = "0.0.0.0")]
+    /// Local address to bind. The default, 127.0.0.1, hears only senders on this machine; to
+    /// listen on the LAN (a sender on another machine), pass `--bind 0.0.0.0` (every IPv4
+    /// interface), `--bind ::` (IPv6) or one interface's address.
+    #[arg(long, default_value = "127.0.0.1")]
     pub bind: String,
     /// Profile of the stream: flame, arkit, vmc (OSC) or livelink (Live Link Face packets).
     #[arg(long, default_value = "arkit")]

@@ -7,7 +7,11 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use facecast_engine::metrics::seam_ratio;
 use facecast_protocol::{GroupKind, Recording};
+use image::codecs::png::PngEncoder;
+use image::{ColorType, ImageEncoder};
 use plotters::prelude::*;
+
+use crate::output;
 
 #[derive(Args, Debug)]
 pub struct PlotArgs {
@@ -39,15 +43,12 @@ const DEFAULT: [&str; 9] = [
 ];
 
 pub fn run(a: PlotArgs) -> Result<()> {
-    let rec = if a
-        .animation
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("csv"))
-    {
-        Recording::from_csv_str(&std::fs::read_to_string(&a.animation)?)?
-    } else {
-        Recording::load(&a.animation)?
-    };
+    // The PNG's temporary file is created before any work (an unwritable -o fails at once).
+    let out = output::create_all(&[("-o", &a.out)], &[("the animation", &a.animation)])?
+        .pop()
+        .context("the output file")?;
+    let rec = Recording::load(&a.animation)
+        .with_context(|| format!("reading {}", a.animation.display()))?;
     let names = rec.layout().channel_names();
     let ch = names.len();
     let frames = rec.frames().len();
@@ -110,8 +111,10 @@ pub fn run(a: PlotArgs) -> Result<()> {
 
     plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
         .map_err(|_| anyhow::anyhow!("the embedded font does not load"))?;
+    // Drawn in memory, then encoded into the output file (renamed onto -o when complete).
+    let mut pixels = vec![0u8; w as usize * h as usize * 3];
     {
-        let root = BitMapBackend::new(&a.out, (w, h)).into_drawing_area();
+        let root = BitMapBackend::with_buffer(&mut pixels, (w, h)).into_drawing_area();
         root.fill(&WHITE)?;
         let panels = root.split_evenly((idx.len(), 1));
         for (p, &c) in panels.iter().zip(&idx) {
@@ -145,9 +148,12 @@ pub fn run(a: PlotArgs) -> Result<()> {
                 BLUE.stroke_width(2),
             ))?;
         }
-        root.present()
-            .with_context(|| format!("writing {}", a.out.display()))?;
+        root.present()?;
     }
+    output::write_with(out, |f| {
+        PngEncoder::new(f).write_image(&pixels, w, h, ColorType::Rgb8)?;
+        Ok(())
+    })?;
     println!(
         "wrote {} ({} channels, {frames} frames, {} chunks)",
         a.out.display(),

@@ -10,6 +10,7 @@ use facecast_model::synth::Holistic;
 use facecast_protocol::{Frame, ModelIdentity, Recording, RecordingHeader};
 
 use crate::model_args::ModelArgs;
+use crate::output::{self, AtomicFile};
 
 #[derive(Args, Debug)]
 pub struct RenderArgs {
@@ -141,17 +142,10 @@ fn to_recording(
     Ok(rec)
 }
 
-fn save(rec: &Recording, path: &Path) -> Result<()> {
-    if path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("csv"))
-    {
-        let f =
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        rec.write_csv(std::io::BufWriter::new(f))?;
-    } else {
-        rec.save(path)?;
-    }
+/// Writes `rec` to `file` (CSV if `csv` or the name ends in `.csv`) and renames it onto its path.
+fn save(rec: &Recording, file: AtomicFile, csv: bool) -> Result<()> {
+    let path = file.path().to_path_buf();
+    output::write_recording(file, rec, csv)?;
     eprintln!("wrote {} ({} frames)", path.display(), rec.frames().len());
     Ok(())
 }
@@ -185,10 +179,25 @@ pub fn run_render(a: RenderArgs) -> Result<()> {
         bail!("--samples must be at least 1");
     }
     let model = a.model.bundle_path()?;
+    // Every output (OUT, OUT-1, ... and the CSVs) is checked and created, as a temporary file
+    // next to it, before any work.
+    let paths: Vec<(&str, PathBuf)> = (0..a.samples)
+        .flat_map(|k| {
+            let csv = a.csv.as_ref().map(|c| ("--csv", numbered(c, k)));
+            std::iter::once(("-o", numbered(&a.out, k))).chain(csv)
+        })
+        .collect();
+    let outputs: Vec<(&str, &Path)> = paths.iter().map(|(o, p)| (*o, p.as_path())).collect();
+    let mut files = output::create_all(&outputs, &[("the audio", &a.audio)])?.into_iter();
     let channel: ChannelSelect = a.channel.parse()?;
     let audio = load_for_model(&a.audio, channel)?;
     let opts = a.windows.options()?;
     for k in 0..a.samples {
+        let out = files.next().context("one file per output")?;
+        let csv = match a.csv {
+            Some(_) => Some(files.next().context("one file per output")?),
+            None => None,
+        };
         let mut margs = a.model.clone();
         margs.seed = a.model.seed.wrapping_add(k as u64);
         let synth = margs.load(None)?;
@@ -214,9 +223,9 @@ pub fn run_render(a: RenderArgs) -> Result<()> {
             audio.len() as f64 / 16_000.0,
             t.elapsed().as_secs_f64()
         );
-        save(&rec, &numbered(&a.out, k))?;
-        if let Some(csv) = &a.csv {
-            save(&rec, &numbered(csv, k))?;
+        save(&rec, out, false)?;
+        if let Some(csv) = csv {
+            save(&rec, csv, true)?;
         }
     }
     Ok(())
@@ -276,6 +285,9 @@ pub fn parse_keyframes(spec: &str, frames: usize) -> Result<Vec<bool>> {
 
 pub fn run_edit(a: EditArgs) -> Result<()> {
     let opts = a.windows.options()?;
+    let out = output::create_all(&[("-o", &a.out)], &[("the audio", &a.audio)])?
+        .pop()
+        .context("the output file")?;
     let synth = a.model.load(None)?;
     let channel: ChannelSelect = a.channel.parse()?;
     let audio = load_for_model(&a.audio, channel)?;
@@ -339,7 +351,7 @@ pub fn run_edit(a: EditArgs) -> Result<()> {
         &a.model.bundle_path()?,
         &a.audio,
     )?;
-    save(&rec, &a.out)
+    save(&rec, out, false)
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
 //! Rig-adapter options shared by `stream`, `live` and `render` ([`RigArgs`]), and
 //! `facecast retarget fit` / `facecast retarget apply`.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -15,6 +16,8 @@ use facecast_engine::rig::{apply_to_recording, AdapterChain, FlameSpec, RigConfi
 use facecast_model::synth::Bundle;
 use facecast_protocol::osc::NameTable;
 use facecast_protocol::{Layout, Recording};
+
+use crate::output;
 
 /// Rig adapters between the models and the sinks (all off by default).
 #[derive(Args, Debug, Clone, Default)]
@@ -215,6 +218,12 @@ pub fn run(a: RetargetArgs) -> Result<()> {
 }
 
 fn run_fit(a: FitArgs) -> Result<()> {
+    let file = output::create_all(
+        &[("-o", &a.out)],
+        &[("--source", &a.source), ("--target", &a.target)],
+    )?
+    .pop()
+    .context("the output file")?;
     let src =
         Recording::load(&a.source).with_context(|| format!("reading {}", a.source.display()))?;
     let tgt =
@@ -245,7 +254,12 @@ fn run_fit(a: FitArgs) -> Result<()> {
     map.pass = list(&a.pass);
     // Check the map binds to the source layout before writing it.
     facecast_engine::rig::retarget::LinearMap::new(&map, src.layout().clone())?;
-    map.write(&a.out)?;
+    if output::is_csv(&a.out) {
+        let text = map.to_csv();
+        output::write_with(file, |f| Ok(f.write_all(text.as_bytes())?))?;
+    } else {
+        output::write_json(file, &map)?;
+    }
     eprintln!(
         "wrote {} ({} × {} from {} frames): fit RMS {:.3e}, max |error| {:.3e}",
         a.out.display(),
@@ -259,6 +273,10 @@ fn run_fit(a: FitArgs) -> Result<()> {
 }
 
 fn run_apply(a: ApplyArgs) -> Result<()> {
+    let mut outputs = vec![("-o", a.out.as_path())];
+    outputs.extend(a.stats.as_deref().map(|s| ("--stats", s)));
+    let mut files = output::create_all(&outputs, &[])?.into_iter();
+    let (out_file, stats_file) = (files.next().context("the output file")?, files.next());
     let rec = Recording::load(&a.recording)
         .with_context(|| format!("reading {}", a.recording.display()))?;
     let mut chain = a
@@ -268,12 +286,10 @@ fn run_apply(a: ApplyArgs) -> Result<()> {
         bail!("no adapter chosen: give --flame, --map, --blinks, --gaze, --smooth or --min-hold");
     }
     let out = apply_to_recording(&mut chain, &rec)?;
-    out.save(&a.out)
-        .with_context(|| format!("writing {}", a.out.display()))?;
+    output::write_recording(out_file, &out, false)?;
     let st = chain.stats();
-    if let Some(p) = &a.stats {
-        std::fs::write(p, serde_json::to_string_pretty(&st)?)
-            .with_context(|| format!("writing {}", p.display()))?;
+    if let Some(f) = stats_file {
+        output::write_json(f, &st)?;
     }
     eprintln!(
         "wrote {} ({} frames, {} channels; {}){}",

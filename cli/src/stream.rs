@@ -241,8 +241,13 @@ fn plan(o: &OutputArgs, multiple: usize) -> Result<WindowPlan> {
 fn ctrl_c() -> Arc<AtomicBool> {
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
-    // Without a handler Ctrl-C would kill the process and lose the recording and the stats.
-    let _ = ctrlc::set_handler(move || s.store(true, Ordering::Release));
+    // Ctrl-C, SIGTERM and SIGHUP stop the stream within a window and keep the recording and the
+    // stats; a second one ends the process at once.
+    let _ = ctrlc::set_handler(move || {
+        if s.swap(true, Ordering::AcqRel) {
+            std::process::exit(130);
+        }
+    });
     stop
 }
 
@@ -256,6 +261,13 @@ fn run_engine<S: Source>(
     // Options are checked before the model loads.
     let dests = destinations(o)?;
     let send: SendMode = o.send.parse()?;
+    // Output files are distinct and writable: their temporary files are created now.
+    let mut outputs = Vec::new();
+    outputs.extend(o.record.as_deref().map(|p| ("--record", p)));
+    outputs.extend(o.stats.as_deref().map(|p| ("--stats", p)));
+    let mut files = crate::output::create_all(&outputs, &[])?.into_iter();
+    let record_file = o.record.as_ref().and_then(|_| files.next());
+    let stats_file = o.stats.as_ref().and_then(|_| files.next());
     let synth = m.load(Some(preset.steps()))?;
     let model = StreamingSynth::new(
         synth,
@@ -287,8 +299,10 @@ fn run_engine<S: Source>(
     if !dests.is_empty() {
         runner.set_osc(Some(OscSender::start(dests, send)?));
     }
-    if o.record.is_some() {
-        runner.set_recorder(Some(Recorder::for_layout((*layout).clone())?));
+    if let Some(f) = record_file {
+        // Every frame goes to disk as it is committed (a crash keeps them in the temporary file).
+        let r = Recorder::to_file(f, (*layout).clone()).context("--record")?;
+        runner.set_recorder(Some(r));
     }
     if !o.quiet {
         eprintln!(
@@ -310,23 +324,25 @@ fn run_engine<S: Source>(
     if let Some(o) = parts.osc {
         add_send_report(&mut stats, o.finish()?);
     }
-    if let (Some(mut r), Some(p)) = (parts.recorder, &o.record) {
-        r.save(p)
-            .with_context(|| format!("writing {}", p.display()))?;
-        eprintln!(
-            "recorded {} frames to {}",
-            r.recording().frames().len(),
-            p.display()
-        );
+    // The recording is completed and renamed onto --record, also after an error; a failed
+    // recording is reported after the stats are written.
+    let recorded = parts.recorder.map(Recorder::finish).transpose();
+    if let Ok(Some(done)) = &recorded {
+        if let Some(w) = &done.warning {
+            eprintln!("warning: {w}");
+        }
+        if let Some(p) = &done.path {
+            eprintln!("recorded {} frames to {}", done.frames, p.display());
+        }
     }
-    if let Some(p) = &o.stats {
+    if let Some(f) = stats_file {
         let mut v = serde_json::to_value(&stats)?;
         if let Some(chain) = parts.rig.as_ref().filter(|c| !c.is_identity()) {
             v["rig"] = serde_json::to_value(chain.stats())?;
         }
-        std::fs::write(p, serde_json::to_string_pretty(&v)?)
-            .with_context(|| format!("writing {}", p.display()))?;
+        crate::output::write_json(f, &v)?;
     }
+    recorded.context("--record")?;
     if !o.quiet {
         eprintln!(
             "{} frames, {:.1} s of audio, real-time factor {:.3}, latency p50/p95/max {} ms{}",
@@ -348,11 +364,44 @@ fn run_engine<S: Source>(
             }
         );
     }
+    if stats.lost_audio_s > 0.0 {
+        // Frames were still sent for all of it (silence keeps time), so say so even with -q.
+        eprintln!(
+            "warning: {:.1} s of audio lost ({:.1} s dropped by a full input ring and sent as \
+             silence, {:.1} s discarded because the device ran ahead of real time, {:.1} s \
+             skipped to catch up)",
+            stats.lost_audio_s,
+            stats.silence_filled_s,
+            stats.ahead_discarded_s,
+            stats.skipped_audio_samples as f64 / facecast_protocol::SAMPLE_RATE as f64
+        );
+    }
+    // Send failures are reported even with --quiet: a receiver that got nothing is an error.
+    let unreached: Vec<String> = match &stats.osc {
+        Some(r) => {
+            for p in r.problems() {
+                eprintln!("{p}");
+            }
+            r.unreached()
+                .iter()
+                .map(|d| {
+                    format!(
+                        "receiver {} ({}, all {} frames failed)",
+                        d.address, d.profile, d.frames
+                    )
+                })
+                .collect()
+        }
+        None => Vec::new(),
+    };
     if let Some(why) = &stats.stopped_by {
         if why.starts_with("error") {
             bail!("stream stopped: {why}");
         }
         eprintln!("stopped: {why}");
+    }
+    if !unreached.is_empty() {
+        bail!("no frame reached {}", unreached.join("; "));
     }
     Ok(stats)
 }

@@ -190,6 +190,34 @@ fn render_is_seeded_keeps_edits_and_covers_every_frame() {
 }
 
 #[test]
+fn clips_shorter_than_the_shortest_window_render_their_own_frames() {
+    let synth = Holistic::load(&bundle(&tmp("short"), true), opts(3)).unwrap();
+    let audio = wav_raw();
+    assert!(synth.min_window() > 2);
+    // One and two frames of speech (a click, a syllable), and one frame under the minimum.
+    for frames in [1, 2, synth.min_window() - 1] {
+        let n = frames * 16_000 / 30;
+        let v = render(&synth, &audio[..n], None, RenderOptions::default(), None).unwrap();
+        assert_eq!(v.len(), frames * 33, "{frames} frames");
+        assert!(v.iter().all(|x| x.is_finite()));
+        // Kept frames of an edit stay as they were.
+        let keep = Keep {
+            face: vec![true; frames],
+            head: vec![true; frames],
+        };
+        let e = render(
+            &synth,
+            &audio[..n],
+            Some((&v, &keep)),
+            RenderOptions::default(),
+            None,
+        )
+        .unwrap();
+        assert_eq!(e, v, "{frames} frames, all kept");
+    }
+}
+
+#[test]
 fn long_clips_render_in_overlapping_windows() {
     let synth = Holistic::load(&bundle(&tmp("long"), true), opts(3)).unwrap();
     let audio = wav_raw();

@@ -27,6 +27,14 @@ impl AudioClip {
     }
 }
 
+/// Sample rates a WAV header may declare: 4 kHz (telephone-band speech and below that nothing a
+/// voice model can hear) to 768 kHz (the highest rate audio interfaces offer). A header outside
+/// it is damaged or hostile: 1 Hz made an 80 kB file 5 GB after resampling to 16 kHz.
+pub const WAV_SAMPLE_RATES: std::ops::RangeInclusive<u32> = 4_000..=768_000;
+/// Channel counts a WAV header may declare (speech is mono or stereo; multichannel recordings of
+/// up to 64 channels are mixed or one is chosen).
+pub const WAV_CHANNELS: std::ops::RangeInclusive<u16> = 1..=64;
+
 fn file_err(path: &Path, message: impl Into<String>) -> Error {
     Error::File {
         path: path.to_path_buf(),
@@ -40,11 +48,27 @@ pub fn read_wav(path: &Path) -> Result<AudioClip> {
     let reader = hound::WavReader::open(path)
         .map_err(|e| file_err(path, format!("not a readable WAV file: {e}")))?;
     let spec = reader.spec();
-    if spec.channels == 0 {
-        return Err(file_err(path, "WAV header declares 0 channels"));
+    if !WAV_CHANNELS.contains(&spec.channels) {
+        return Err(file_err(
+            path,
+            format!(
+                "WAV header declares {} channels, outside the accepted {}..={}",
+                spec.channels,
+                WAV_CHANNELS.start(),
+                WAV_CHANNELS.end()
+            ),
+        ));
     }
-    if spec.sample_rate == 0 {
-        return Err(file_err(path, "WAV header declares a sample rate of 0 Hz"));
+    if !WAV_SAMPLE_RATES.contains(&spec.sample_rate) {
+        return Err(file_err(
+            path,
+            format!(
+                "WAV header declares a sample rate of {} Hz, outside the accepted {}..={} Hz",
+                spec.sample_rate,
+                WAV_SAMPLE_RATES.start(),
+                WAV_SAMPLE_RATES.end()
+            ),
+        ));
     }
     let channels = spec.channels as usize;
     let samples: Vec<f32> = match (spec.sample_format, spec.bits_per_sample) {

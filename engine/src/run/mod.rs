@@ -14,6 +14,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use facecast_protocol::clock::SAMPLE_RATE;
 use facecast_protocol::{Frame, GroupKind, Layout};
 
 pub use catch_up::CatchUp;
@@ -424,6 +425,7 @@ impl<M: WindowModel> Runner<M> {
                 self.t_start,
                 self.compute,
                 &source.stats(),
+                self.catch_up.skipped as f64 / SAMPLE_RATE as f64,
                 &self.out.lags,
             );
         }
@@ -505,9 +507,12 @@ impl<M: WindowModel> Runner<M> {
         stats.frames = self.out.frames;
         stats.windows = self.out.windows;
         stats.dropped_audio_samples = input.dropped;
+        stats.silence_filled_s = input.silence_s;
+        stats.ahead_discarded_s = input.ahead_discarded_s;
         stats.repaired_samples = input.repaired;
         stats.clipped_samples = input.clipped;
         stats.skipped_audio_samples = self.catch_up.skipped;
+        stats.lost_audio_s = input.lost_s() + self.catch_up.skipped as f64 / SAMPLE_RATE as f64;
         if let Some(s) = &self.scheduler {
             stats.final_plan = Some(s.plan());
             stats.max_context_deviation = self.max_context_deviation.max(s.max_context_deviation());
@@ -590,7 +595,7 @@ mod tests {
     use std::collections::VecDeque;
     use std::time::SystemTime;
 
-    use facecast_protocol::clock::{frame_time, frames_for_samples, SAMPLE_RATE};
+    use facecast_protocol::clock::{frame_time, frames_for_samples};
     use facecast_protocol::{GroupKind, Layout};
 
     use super::*;

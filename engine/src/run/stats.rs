@@ -46,6 +46,13 @@ pub struct StreamStats {
     pub dropped_audio_samples: u64,
     /// Model-rate samples skipped because the engine fell too far behind real time.
     pub skipped_audio_samples: u64,
+    /// Seconds of silence put in for input samples the ring dropped.
+    pub silence_filled_s: f64,
+    /// Seconds of input discarded because the device delivered them faster than real time.
+    pub ahead_discarded_s: f64,
+    /// Seconds of audio lost in all (filled with silence, discarded ahead of real time,
+    /// skipped to catch up): the frames for them carry silence or were never made.
+    pub lost_audio_s: f64,
     /// NaN/inf/subnormal samples replaced by silence.
     pub repaired_samples: u64,
     /// Samples clipped to ±1.
@@ -86,12 +93,14 @@ pub fn add_send_report(stats: &mut StreamStats, report: SendReport) {
     stats.osc = Some(report);
 }
 
-/// The live status line (stderr, one line rewritten in place).
+/// The live status line (stderr, one line rewritten in place). Audio lost so far (dropped by a
+/// full ring, discarded ahead of real time, skipped to catch up) is shown when there is any.
 pub(crate) fn print_status(
     frames: u64,
     t0: Instant,
     compute: Duration,
     input: &InputStats,
+    skipped_s: f64,
     lags: &[f64],
 ) {
     let audio = input.audio_s;
@@ -101,13 +110,21 @@ pub(crate) fn print_status(
     let p50 = percentile(&t, 0.5)
         .map(|v| format!("{:.0} ms", v * 1e3))
         .unwrap_or_else(|| "–".into());
-    let _ =
-        write!(
+    let lost = input.lost_s() + skipped_s;
+    let _ = write!(
         std::io::stderr(),
-        "\r{:7.1} s  frames {frames:6}  latency {p50:>7}  rtf {:.2}  dropped {}  wall {:.1} s   ",
+        "\r{:7.1} s  frames {frames:6}  latency {p50:>7}  rtf {:.2}  wall {:.1} s{}   ",
         audio,
-        if audio > 0.0 { compute.as_secs_f64() / audio } else { 0.0 },
-        input.dropped,
-        t0.elapsed().as_secs_f64()
+        if audio > 0.0 {
+            compute.as_secs_f64() / audio
+        } else {
+            0.0
+        },
+        t0.elapsed().as_secs_f64(),
+        if lost > 0.0 {
+            format!("  LOST {lost:.1} s of audio")
+        } else {
+            String::new()
+        }
     );
 }

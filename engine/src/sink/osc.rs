@@ -1,12 +1,27 @@
 //! The OSC sender thread (it also sends Live Link Face packets, Unreal's own face-capture
 //! format, to destinations that ask for it). The engine hands frames over a bounded channel and
 //! never waits: if the sender falls behind, frames for it are dropped and counted. The thread
-//! times each frame ([`SendMode`]: paced at 30 fps by default, see [`super::pacing`]). Sockets
-//! are non-blocking; an unreachable destination (ICMP port unreachable shows up as
-//! `ConnectionRefused` on the next send) is counted and never stops the stream.
+//! times each frame ([`SendMode`]: paced at 30 fps by default, see [`super::pacing`]).
+//!
+//! Every destination has its own non-blocking UDP socket of its address family (so IPv4 and
+//! IPv6 receivers can be served together), *connected* to it, so that the OS reports what it
+//! knows about that receiver. What is and is not detected ([`DestinationReport`]):
+//!
+//! - a datagram the OS refuses to send (no route, a broadcast address without permission, a
+//!   full buffer, an address family the host lacks) is a failure of its frame;
+//! - an ICMP "port unreachable" answer (nothing listening at that port) is a failure of the
+//!   frame it answers: on loopback it is back before the send returns, so it is counted for that
+//!   frame; from another host it arrives later and is counted for the frame sent before it was
+//!   seen. Linux rate-limits ICMP answers from other hosts (about one a second by default), so a
+//!   remote closed port shows as some frames refused, not all;
+//! - a receiver that silently drops datagrams, a firewall that sends no ICMP, or a datagram lost
+//!   on the way cannot be detected by a UDP sender: those frames count as sent.
+//!
+//! Failures are counted per destination and never stop the stream.
 
 use std::collections::VecDeque;
-use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
+use std::io::ErrorKind;
+use std::net::{Ipv4Addr, Ipv6Addr, SocketAddr, ToSocketAddrs, UdpSocket};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -34,14 +49,31 @@ pub struct OscDestination {
     wire: Wire,
 }
 
+impl Wire {
+    /// What the receiver reads, as the summary names it (`arkit`, `vmc`, `livelink`, ...).
+    fn label(&self) -> String {
+        match self {
+            Wire::Osc(c) => c.profile.profile().to_string(),
+            Wire::LiveLink { .. } => "livelink".to_string(),
+        }
+    }
+}
+
 fn resolve(target: &str) -> Result<SocketAddr> {
-    target
+    let addr = target
         .to_socket_addrs()
         .map_err(|e| Error::InvalidInput(format!("destination `{target}`: {e}")))?
         .next()
         .ok_or_else(|| {
             Error::InvalidInput(format!("destination `{target}` resolves to no address"))
-        })
+        })?;
+    if addr.port() == 0 {
+        // Nothing can listen on port 0: every datagram would be refused or dropped.
+        return Err(Error::InvalidInput(format!(
+            "destination `{target}`: port 0 is not a port a receiver can listen on (1..=65535)"
+        )));
+    }
+    Ok(addr)
 }
 
 impl OscDestination {
@@ -125,10 +157,13 @@ pub struct SendReport {
     pub(crate) datagrams_sent: u64,
     /// Frames the engine could not hand over because the sender was behind.
     pub frames_dropped: u64,
-    /// Datagrams the OS refused (buffer full, destination unreachable, ...).
+    /// Send failures of every destination together: datagrams the OS refused (buffer full, no
+    /// route, no permission, ...), port-unreachable answers, frames that could not be encoded.
     pub send_errors: u64,
-    /// The OS's message for the last refused datagram.
+    /// The last failure's message, with its destination.
     pub last_send_error: Option<String>,
+    /// Per destination, in the order they were given: what reached it and what failed.
+    pub destinations: Vec<DestinationReport>,
     /// Per frame: seconds from the arrival of the audio at the frame's end to its first datagram
     /// leaving (frames with a known arrival time only).
     #[serde(skip)]
@@ -138,6 +173,73 @@ pub struct SendReport {
     pub indices: Vec<u64>,
     /// How frames were timed (paced frames only: the figures below).
     pub pacing: Option<PacingReport>,
+}
+
+/// What the sender knows about one destination (see the module documentation for what a UDP
+/// sender can and cannot detect).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct DestinationReport {
+    /// The receiver's address, e.g. `127.0.0.1:9000` or `[::1]:9001`.
+    pub address: String,
+    /// What it reads: `flame`, `arkit`, `vmc` or `livelink`.
+    pub profile: String,
+    /// Frames the sender tried to send to it.
+    pub frames: u64,
+    /// Frames of those that failed: one of its datagrams was refused by the OS, or the
+    /// receiver's host answered that nothing listens at the port, or it could not be encoded.
+    pub frames_failed: u64,
+    /// Datagrams the OS accepted for it.
+    pub datagrams_sent: u64,
+    /// Datagrams the OS refused.
+    pub datagrams_failed: u64,
+    /// "Port unreachable" answers seen (ICMP, reported by the connected socket).
+    pub refused: u64,
+    /// Whether its socket is connected, so that port-unreachable answers are seen at all (when
+    /// `connect` itself failed, the reason is in [`Self::last_error`] and datagrams are sent
+    /// unconnected).
+    pub connected: bool,
+    /// The OS's message for its last failure.
+    pub last_error: Option<String>,
+}
+
+impl DestinationReport {
+    /// Whether the receiver got nothing: frames were sent to it and every one failed.
+    pub fn got_nothing(&self) -> bool {
+        self.frames > 0 && self.frames_failed == self.frames
+    }
+
+    /// `receiver 127.0.0.1:9 (arkit): 371 of 371 frames failed: Connection refused ...`, or
+    /// `None` when nothing failed.
+    pub fn problem(&self) -> Option<String> {
+        (self.frames_failed > 0).then(|| {
+            format!(
+                "receiver {} ({}): {} of {} frames failed: {}",
+                self.address,
+                self.profile,
+                self.frames_failed,
+                self.frames,
+                self.last_error.as_deref().unwrap_or("unknown error")
+            )
+        })
+    }
+}
+
+impl SendReport {
+    /// One line per destination that had failures ([`DestinationReport::problem`]).
+    pub fn problems(&self) -> Vec<String> {
+        self.destinations
+            .iter()
+            .filter_map(DestinationReport::problem)
+            .collect()
+    }
+
+    /// The destinations that got nothing ([`DestinationReport::got_nothing`]).
+    pub fn unreached(&self) -> Vec<&DestinationReport> {
+        self.destinations
+            .iter()
+            .filter(|d| d.got_nothing())
+            .collect()
+    }
 }
 
 /// What pacing did.
@@ -177,8 +279,9 @@ impl OscSender {
         if destinations.is_empty() {
             return Err(Error::InvalidInput("no OSC destination given".into()));
         }
-        let mut encoders = Vec::with_capacity(destinations.len());
-        for d in destinations.iter().cloned() {
+        let mut targets = Vec::with_capacity(destinations.len());
+        for d in destinations {
+            let label = d.wire.label();
             let enc = match d.wire {
                 Wire::Osc(config) => WireEncoder::Osc(Encoder::new(config).map_err(|e| {
                     Error::InvalidInput(format!("OSC destination {}: {e}", d.addr))
@@ -187,23 +290,13 @@ impl OscSender {
                     WireEncoder::LiveLink { subject, device_id }
                 }
             };
-            encoders.push((d.addr, enc));
+            targets.push(Target::open(d.addr, label, enc));
         }
-        let bind: SocketAddr = if destinations.iter().all(|d| d.addr.is_ipv6()) {
-            "[::]:0".parse().expect("literal address")
-        } else {
-            "0.0.0.0:0".parse().expect("literal address")
-        };
-        let socket = UdpSocket::bind(bind)
-            .map_err(|e| Error::InvalidInput(format!("cannot open a UDP socket: {e}")))?;
-        socket.set_nonblocking(true).map_err(|e| {
-            Error::InvalidInput(format!("cannot make the UDP socket non-blocking: {e}"))
-        })?;
         // A few seconds of frames: enough to ride out a scheduling hiccup, bounded so memory is too.
         let (tx, rx) = crossbeam_channel::bounded(256);
         let handle = std::thread::Builder::new()
             .name("facecast-osc".into())
-            .spawn(move || run(rx, socket, encoders, mode))
+            .spawn(move || run(rx, targets, mode))
             .map_err(|e| Error::InvalidInput(format!("cannot start the OSC thread: {e}")))?;
         Ok(Self {
             tx: Some(tx),
@@ -289,12 +382,154 @@ struct Queued {
     arrived: i64,
 }
 
-fn run(
-    rx: Receiver<Outgoing>,
-    socket: UdpSocket,
-    encoders: Vec<(SocketAddr, WireEncoder)>,
-    mode: SendMode,
-) -> Result<SendReport> {
+/// One destination on the sender thread: its socket, encoder and counts.
+struct Target {
+    addr: SocketAddr,
+    /// `None` when no socket of its address family could be opened (the reason is in the
+    /// report's `last_error`; every frame to it fails).
+    socket: Option<UdpSocket>,
+    enc: WireEncoder,
+    report: DestinationReport,
+    /// Whether the last frame sent to it counted as sent (a later port-unreachable answer then
+    /// marks it failed).
+    last_ok: bool,
+    /// Why no socket is open, repeated as each frame's failure.
+    open_error: Option<String>,
+}
+
+impl Target {
+    /// Opens a socket of `addr`'s family and connects it to `addr`. Failures are kept, not
+    /// returned: the stream goes on for the other destinations and this one's frames fail.
+    fn open(addr: SocketAddr, profile: String, enc: WireEncoder) -> Target {
+        let mut report = DestinationReport {
+            address: addr.to_string(),
+            profile,
+            ..DestinationReport::default()
+        };
+        let bind: SocketAddr = match addr {
+            SocketAddr::V4(_) => (Ipv4Addr::UNSPECIFIED, 0).into(),
+            SocketAddr::V6(_) => (Ipv6Addr::UNSPECIFIED, 0).into(),
+        };
+        let family = if addr.is_ipv6() { "IPv6" } else { "IPv4" };
+        let socket = UdpSocket::bind(bind)
+            .map_err(|e| format!("cannot open an {family} UDP socket: {e}"))
+            .and_then(|s| {
+                s.set_nonblocking(true)
+                    .map_err(|e| format!("cannot make the UDP socket non-blocking: {e}"))?;
+                Ok(s)
+            });
+        let (socket, open_error) = match socket {
+            Ok(s) => {
+                match s.connect(addr) {
+                    Ok(()) => report.connected = true,
+                    // E.g. a broadcast address without permission: sent unconnected, so each
+                    // datagram reports the reason itself.
+                    Err(e) => report.last_error = Some(e.to_string()),
+                }
+                (Some(s), None)
+            }
+            Err(e) => {
+                report.last_error = Some(e.clone());
+                (None, Some(e))
+            }
+        };
+        Target {
+            addr,
+            socket,
+            enc,
+            report,
+            last_ok: false,
+            open_error,
+        }
+    }
+
+    /// A failure of this destination, also counted in the run's totals.
+    fn fail(&mut self, message: String, totals: &mut SendReport) {
+        totals.send_errors += 1;
+        totals.last_send_error = Some(format!("{}: {message}", self.addr));
+        self.report.last_error = Some(message);
+    }
+
+    /// A port-unreachable (or other asynchronous) error the socket has seen since it was last
+    /// asked.
+    fn pending_error(&self) -> Option<std::io::Error> {
+        let s = self.socket.as_ref().filter(|_| self.report.connected)?;
+        match s.take_error() {
+            Ok(e) => e,
+            Err(e) => Some(e),
+        }
+    }
+
+    fn note_async(&mut self, e: std::io::Error, totals: &mut SendReport) {
+        if e.kind() == ErrorKind::ConnectionRefused {
+            self.report.refused += 1;
+        }
+        self.fail(e.to_string(), totals);
+    }
+
+    /// An error that arrived after the last frame belongs to it: counted as failed if it was not.
+    fn check_late_error(&mut self, totals: &mut SendReport) {
+        if let Some(e) = self.pending_error() {
+            self.note_async(e, totals);
+            if self.last_ok {
+                self.report.frames_failed += 1;
+                self.last_ok = false;
+            }
+        }
+    }
+
+    /// Sends one frame's datagrams; `Some(when)` the first one left.
+    fn send(&mut self, frame: &Frame, tag: NtpTime, totals: &mut SendReport) -> Option<Instant> {
+        self.check_late_error(totals);
+        self.report.frames += 1;
+        let mut ok = true;
+        let mut first_sent = None;
+        match self.enc.encode(frame, tag) {
+            Err(e) => {
+                ok = false;
+                self.fail(format!("frame {}: {e}", frame.index()), totals);
+            }
+            Ok(datagrams) => {
+                for d in &datagrams {
+                    let sent = match &self.socket {
+                        None => Err(self.open_error.clone().unwrap_or_default()),
+                        Some(s) if self.report.connected => s.send(d).map_err(|e| {
+                            if e.kind() == ErrorKind::ConnectionRefused {
+                                self.report.refused += 1;
+                            }
+                            e.to_string()
+                        }),
+                        Some(s) => s.send_to(d, self.addr).map_err(|e| e.to_string()),
+                    };
+                    match sent {
+                        Ok(_) => {
+                            self.report.datagrams_sent += 1;
+                            totals.datagrams_sent += 1;
+                            first_sent.get_or_insert_with(Instant::now);
+                        }
+                        Err(e) => {
+                            ok = false;
+                            self.report.datagrams_failed += 1;
+                            self.fail(e, totals);
+                        }
+                    }
+                }
+            }
+        }
+        // On loopback a port-unreachable answer is back before the send returns.
+        if let Some(e) = self.pending_error() {
+            ok = false;
+            self.note_async(e, totals);
+        }
+        if !ok {
+            self.report.frames_failed += 1;
+        }
+        self.last_ok = ok;
+        first_sent
+    }
+}
+
+fn run(rx: Receiver<Outgoing>, mut targets: Vec<Target>, mode: SendMode) -> Result<SendReport> {
     let mut report = SendReport::default();
     let mut pacing = PacingReport::default();
     let mut pacer = Pacer::new(PacerConfig::default());
@@ -312,7 +547,7 @@ fn run(
                         .added_delay_ms
                         .push((now - q.arrived).max(0) as f64 / 1e6);
                 }
-                send_frame(&socket, &encoders, q.out, q.tag, &mut report);
+                send_frame(&mut targets, q.out, q.tag, &mut report);
                 continue;
             }
         }
@@ -376,37 +611,19 @@ fn run(
         pacing.late_frames = pacer.late_frames();
         report.pacing = Some(pacing);
     }
+    for mut t in targets {
+        // An answer to the last frame that came in while nothing else was sent.
+        t.check_late_error(&mut report);
+        report.destinations.push(t.report);
+    }
     Ok(report)
 }
 
-fn send_frame(
-    socket: &UdpSocket,
-    encoders: &[(SocketAddr, WireEncoder)],
-    out: Outgoing,
-    tag: NtpTime,
-    report: &mut SendReport,
-) {
+fn send_frame(targets: &mut [Target], out: Outgoing, tag: NtpTime, report: &mut SendReport) {
     let mut first_sent: Option<Instant> = None;
-    for (addr, enc) in encoders {
-        let datagrams = match enc.encode(&out.frame, tag) {
-            Ok(d) => d,
-            Err(e) => {
-                report.send_errors += 1;
-                report.last_send_error = Some(format!("frame {}: {e}", out.frame.index()));
-                continue;
-            }
-        };
-        for d in &datagrams {
-            match socket.send_to(d, addr) {
-                Ok(_) => {
-                    report.datagrams_sent += 1;
-                    first_sent.get_or_insert_with(Instant::now);
-                }
-                Err(e) => {
-                    report.send_errors += 1;
-                    report.last_send_error = Some(format!("{addr}: {e}"));
-                }
-            }
+    for t in targets.iter_mut() {
+        if let Some(at) = t.send(&out.frame, tag, report) {
+            first_sent.get_or_insert(at);
         }
     }
     report.frames_sent += 1;
@@ -415,5 +632,98 @@ fn send_frame(
         report
             .latencies_s
             .push(sent.saturating_duration_since(ready).as_secs_f64());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use facecast_protocol::osc::OscConfig;
+    use facecast_protocol::{Group, Layout};
+
+    use super::*;
+
+    fn frames(n: u64) -> Vec<Frame> {
+        let layout = Arc::new(Layout::new(vec![Group::Arkit]).unwrap());
+        (0..n)
+            .map(|k| Frame::zeros(layout.clone(), k, k as f64 / 30.0).unwrap())
+            .collect()
+    }
+
+    fn received(rx: &UdpSocket) -> usize {
+        rx.set_read_timeout(Some(Duration::from_millis(300)))
+            .unwrap();
+        let mut buf = [0u8; 4096];
+        let mut n = 0;
+        while rx.recv(&mut buf).is_ok() {
+            n += 1;
+        }
+        n
+    }
+
+    #[test]
+    fn each_destination_gets_a_socket_of_its_family_and_its_own_counts() {
+        let v4 = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let v6 = UdpSocket::bind("[::1]:0")
+            .unwrap_or_else(|e| panic!("this test needs IPv6 loopback ([::1]) enabled: {e}"));
+        let closed = UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap();
+        let dest = |a: SocketAddr| OscDestination::new(&a.to_string(), OscConfig::arkit()).unwrap();
+        let mut sender = OscSender::start(
+            vec![
+                dest(v4.local_addr().unwrap()),
+                dest(v6.local_addr().unwrap()),
+                dest(closed),
+                OscDestination::new("255.255.255.255:9000", OscConfig::arkit()).unwrap(),
+            ],
+            SendMode::Paced,
+        )
+        .unwrap();
+        for f in frames(20) {
+            sender.send_waiting(f, Timing::Immediate, None);
+        }
+        let report = sender.finish().unwrap();
+        assert_eq!((received(&v4), received(&v6)), (20, 20));
+        let d = &report.destinations;
+        assert_eq!(d.len(), 4);
+        for ok in &d[..2] {
+            assert_eq!(
+                (ok.frames, ok.frames_failed, ok.datagrams_sent),
+                (20, 0, 20),
+                "{ok:?}"
+            );
+            assert!(ok.connected && ok.problem().is_none());
+        }
+        // Nothing listens: the connected socket sees every port-unreachable answer on loopback.
+        assert_eq!((d[2].frames, d[2].frames_failed), (20, 20), "{:?}", d[2]);
+        assert_eq!(d[2].refused, 20);
+        // Broadcast without SO_BROADCAST: connect and every send are refused by the OS.
+        assert!(!d[3].connected);
+        assert_eq!((d[3].frames_failed, d[3].datagrams_failed), (20, 20));
+        let unreached: Vec<&str> = report
+            .unreached()
+            .iter()
+            .map(|d| d.address.as_str())
+            .collect();
+        assert_eq!(
+            unreached,
+            [closed.to_string().as_str(), "255.255.255.255:9000"]
+        );
+        assert_eq!(
+            report.problems()[0],
+            format!("receiver {closed} (arkit): 20 of 20 frames failed: Connection refused (os error 111)")
+        );
+        assert_eq!(report.send_errors, 40);
+    }
+
+    #[test]
+    fn port_zero_is_not_a_destination() {
+        let e = OscDestination::new("127.0.0.1:0", OscConfig::arkit()).unwrap_err();
+        assert!(e.to_string().contains("port 0"), "{e}");
+        let e = OscDestination::live_link("[::1]:0", "Face").unwrap_err();
+        assert!(e.to_string().contains("port 0"), "{e}");
     }
 }

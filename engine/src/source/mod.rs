@@ -99,6 +99,17 @@ pub struct InputStats {
     pub repaired: u64,
     /// Samples clipped to ±1.
     pub clipped: u64,
+    /// Seconds of silence put in for samples the input dropped (so later frames keep time).
+    pub silence_s: f64,
+    /// Seconds of input discarded because a device delivered them faster than real time.
+    pub ahead_discarded_s: f64,
+}
+
+impl InputStats {
+    /// Seconds of input lost: filled with silence or discarded.
+    pub fn lost_s(&self) -> f64 {
+        self.silence_s + self.ahead_discarded_s
+    }
 }
 
 /// An input of the run loop. Not used from a real-time thread: a source may allocate and wait

@@ -29,6 +29,14 @@ impl NoiseSchedule {
 
     /// The betas of a `steps`-step schedule.
     pub fn betas(self, steps: usize) -> Result<Vec<f64>> {
+        let range = crate::models::manifest::limits::DIFFUSION_STEPS;
+        if steps > *range.end() {
+            return Err(Error::Config(format!(
+                "`diffusion_steps` is {steps}, outside the accepted {}..={}",
+                range.start(),
+                range.end()
+            )));
+        }
         if steps < 2 {
             return Err(Error::Config(format!(
                 "a diffusion schedule needs at least 2 steps, got {steps}"

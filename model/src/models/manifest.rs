@@ -3,11 +3,34 @@
 //!
 //! Every value that the tensor shapes also reveal is cross-checked on load, so a manifest or
 //! `args.yml` that does not describe the weights is rejected with the mismatch named.
+//!
+//! # Limits
+//!
+//! No size read from a manifest, an `args.yml` or a weights file is trusted before it is checked
+//! against a range ([`limits`]); an error names the field, its value and the range:
+//!
+//! | field | accepted | why |
+//! |---|---|---|
+//! | `diffusion_steps` (T) | 2 ..= 10 000 | the authors train with 500 (guided-diffusion at most 4000); tables of T entries are allocated |
+//! | `in_channel`, `out_channel` | 1 ..= 65 536 | 15 069 (5023 vertices × 3) for the official face |
+//! | `ch` | 1 ..= 4096 | |
+//! | `ch_multi` | 1 ..= 8 entries, each 1 ..= 64 | the frame multiple is 2^(entries − 1) |
+//! | `num_identity_classes`, `posterior_classes` | 0 ..= 4096 | 8 styles in the official models |
+//! | `audio_dim` | 1 ..= 8192 | 768 (base), 1024 (large) |
+//! | noise `std`, `std_scale` | finite, > 0 and ≤ 100 | |
+//!
+//! Weights: every tensor of a model file must be stored as a floating-point type (F32, F16,
+//! BF16 or F64; only BatchNorm's `num_batches_tracked` counters may be integers), since an
+//! integer tensor would be converted by value and change the model without a word; and a
+//! PyTorch checkpoint's tensors must fit their storage, and their storage the file, before any
+//! is read (safetensors files are checked the same way by the `safetensors` crate).
 
 use std::collections::HashMap;
+use std::fmt::Display;
+use std::ops::RangeInclusive;
 use std::path::{Path, PathBuf};
 
-use candle_core::{Device, Tensor};
+use candle_core::{DType, Device, Tensor};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
@@ -21,6 +44,183 @@ use crate::{Error, Result};
 pub const MANIFEST_FORMAT: &str = "facecast-model";
 /// The manifest version this build reads and writes.
 pub const MANIFEST_VERSION: u32 = 1;
+
+/// The ranges sizes read from model files must fall in (see the module documentation).
+pub mod limits {
+    use std::ops::RangeInclusive;
+
+    /// T, the steps of a training schedule.
+    pub const DIFFUSION_STEPS: RangeInclusive<usize> = 2..=10_000;
+    /// `in_channel` and `out_channel` of either U-Net.
+    pub const CHANNELS: RangeInclusive<usize> = 1..=65_536;
+    /// The base width `ch`.
+    pub const WIDTH: RangeInclusive<usize> = 1..=4096;
+    /// Entries of `ch_multi` (levels + 1).
+    pub const LEVELS: RangeInclusive<usize> = 1..=8;
+    /// Each `ch_multi` entry.
+    pub const MULTIPLIER: RangeInclusive<usize> = 1..=64;
+    /// `num_identity_classes` and `posterior_classes`.
+    pub const CLASSES: RangeInclusive<usize> = 0..=4096;
+    /// `audio_dim`, the audio encoder's width.
+    pub const AUDIO_DIM: RangeInclusive<usize> = 1..=8192;
+    /// A noise sampler's `std` / `std_scale` (and above 0).
+    pub const NOISE_SCALE: RangeInclusive<f32> = 0.0..=100.0;
+}
+
+/// `field` must lie in `range`; the error names the field, its value and the range.
+pub(crate) fn check_range<T: PartialOrd + Display>(
+    field: &str,
+    value: T,
+    range: &RangeInclusive<T>,
+) -> Result<()> {
+    if range.contains(&value) {
+        return Ok(());
+    }
+    Err(Error::Config(format!(
+        "`{field}` is {value}, outside the accepted {}..={}",
+        range.start(),
+        range.end()
+    )))
+}
+
+/// The diffusion section's sizes ([`limits::DIFFUSION_STEPS`]).
+pub fn check_diffusion(d: &DiffusionConfig) -> Result<()> {
+    check_range(
+        "diffusion_steps",
+        d.diffusion_steps,
+        &limits::DIFFUSION_STEPS,
+    )
+}
+
+/// A noise sampler's scale: finite, above 0, at most [`limits::NOISE_SCALE`]'s end.
+pub fn check_noise(n: &NoiseConfig) -> Result<()> {
+    let (field, v) = match n {
+        NoiseConfig::Gaussian { std } => ("noise std", *std),
+        NoiseConfig::Uniform { std_scale }
+        | NoiseConfig::SymmetricUniform { std_scale }
+        | NoiseConfig::Disp { std_scale, .. } => ("noise std_scale", *std_scale),
+    };
+    check_range(field, v, &limits::NOISE_SCALE)?;
+    if v > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::Config(format!(
+            "`{field}` is {v}, outside the accepted (0, {}]",
+            limits::NOISE_SCALE.end()
+        )))
+    }
+}
+
+/// Sizes shared by both U-Nets: channels, width, levels, multipliers, classes.
+fn check_unet_sizes(
+    what: &str,
+    in_channel: usize,
+    out_channel: usize,
+    ch: usize,
+    ch_multi: &[usize],
+    classes: usize,
+) -> Result<()> {
+    let f = |name: &str| format!("{what} {name}");
+    check_range(&f("in_channel"), in_channel, &limits::CHANNELS)?;
+    check_range(&f("out_channel"), out_channel, &limits::CHANNELS)?;
+    check_range(&f("ch"), ch, &limits::WIDTH)?;
+    check_range(&f("ch_multi length"), ch_multi.len(), &limits::LEVELS)?;
+    for (i, m) in ch_multi.iter().enumerate() {
+        check_range(&f(&format!("ch_multi[{i}]")), *m, &limits::MULTIPLIER)?;
+    }
+    check_range(&f("num_identity_classes"), classes, &limits::CLASSES)
+}
+
+/// The face U-Net's sizes ([`limits`]), before anything is built from them.
+pub fn check_face_sizes(c: &FaceUnetConfig) -> Result<()> {
+    check_unet_sizes(
+        "face",
+        c.in_channel,
+        c.out_channel,
+        c.ch,
+        &c.ch_multi,
+        c.num_identity_classes,
+    )?;
+    check_range("face audio_dim", c.audio_dim, &limits::AUDIO_DIM)?;
+    check_range(
+        "face posterior_classes",
+        c.posterior_classes,
+        &limits::CLASSES,
+    )
+}
+
+/// The head U-Net's sizes ([`limits`]).
+pub fn check_head_sizes(c: &HeadUnetConfig) -> Result<()> {
+    check_unet_sizes(
+        "head",
+        c.in_channel,
+        c.out_channel,
+        c.ch,
+        &c.ch_multi,
+        c.num_identity_classes,
+    )
+}
+
+/// Every tensor of a model's weights must be floating point (BatchNorm's
+/// `num_batches_tracked` counters excepted): an integer tensor would be converted by value.
+pub fn check_weight_dtypes(tensors: &HashMap<String, Tensor>, path: &Path) -> Result<()> {
+    let mut names: Vec<&String> = tensors.keys().collect();
+    names.sort();
+    for name in names {
+        let dtype = tensors[name].dtype();
+        let float = matches!(dtype, DType::F32 | DType::F16 | DType::BF16 | DType::F64);
+        if !float && !name.ends_with("num_batches_tracked") {
+            return Err(Error::File {
+                path: path.to_path_buf(),
+                message: format!(
+                    "tensor `{name}` is stored as {dtype:?}; model weights must be floating \
+                     point (F32, F16, BF16 or F64)"
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Before a PyTorch checkpoint is read: every tensor must fit its storage and every storage
+/// the file, so no declared shape makes the reader allocate more than the file holds.
+pub(crate) fn check_pth_sizes(path: &Path) -> Result<()> {
+    let file_err = |message: String| Error::File {
+        path: path.to_path_buf(),
+        message,
+    };
+    let file_len = std::fs::metadata(path)
+        .map_err(|e| Error::Io {
+            path: path.to_path_buf(),
+            source: e,
+        })?
+        .len() as u128;
+    let infos = candle_core::pickle::read_pth_tensor_info(path, false, None).map_err(|e| {
+        file_err(format!(
+            "cannot read the PyTorch checkpoint (expected a flat state dict saved by torch.save): {e}"
+        ))
+    })?;
+    for t in infos {
+        let elem = t.dtype.size_in_bytes() as u128;
+        let dims = t.layout.dims();
+        let count = dims
+            .iter()
+            .try_fold(1u128, |a, d| a.checked_mul(*d as u128));
+        let need = count.and_then(|c| c.checked_add(t.layout.start_offset() as u128));
+        let storage = t.storage_size as u128 * elem;
+        match need {
+            Some(n) if n * elem <= storage && storage <= file_len => {}
+            _ => {
+                return Err(file_err(format!(
+                    "tensor `{}`: shape {dims:?} of {:?} needs more bytes than its storage ({} \
+                     elements) or the storage more than the file ({file_len} bytes) holds",
+                    t.name, t.dtype, t.storage_size
+                )))
+            }
+        }
+    }
+    Ok(())
+}
 
 /// Which of the two 3DiFACE denoisers a model is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -90,13 +290,40 @@ impl ModelManifest {
             });
         }
         match (m.kind, &m.face, &m.head) {
-            (ModelKind::Face, Some(_), None) | (ModelKind::Head, None, Some(_)) => Ok(m),
-            _ => Err(Error::File {
-                path: path.to_path_buf(),
-                message: "manifest must have exactly the `face` or `head` section matching `kind`"
-                    .into(),
-            }),
+            (ModelKind::Face, Some(_), None) | (ModelKind::Head, None, Some(_)) => {}
+            _ => {
+                return Err(Error::File {
+                    path: path.to_path_buf(),
+                    message:
+                        "manifest must have exactly the `face` or `head` section matching `kind`"
+                            .into(),
+                })
+            }
         }
+        m.check_limits().map_err(|e| Error::File {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        Ok(m)
+    }
+
+    /// Every size in the manifest within [`limits`], and the configuration runnable.
+    pub fn check_limits(&self) -> Result<()> {
+        if let Some(c) = &self.face {
+            check_face_sizes(c)?;
+            c.validate()?;
+        }
+        if let Some(c) = &self.head {
+            check_head_sizes(c)?;
+            c.validate()?;
+        }
+        if let Some(d) = &self.diffusion {
+            check_diffusion(d)?;
+        }
+        if let Some(n) = &self.noise {
+            check_noise(n)?;
+        }
+        Ok(())
     }
 
     /// Writes the manifest as pretty JSON.
@@ -148,7 +375,10 @@ pub enum LoadedModel {
 /// `audio_encoder.*` stay in there for the wav2vec2 loader) and the checked denoiser.
 pub fn load_manifest(path: &Path, dev: &Device) -> Result<(ModelManifest, WeightMap, LoadedModel)> {
     let m = ModelManifest::read(path)?;
-    let w = WeightMap::new(read_tensors(&m.weights_path(path))?);
+    let weights = m.weights_path(path);
+    let tensors = read_tensors(&weights)?;
+    check_weight_dtypes(&tensors, &weights)?;
+    let w = WeightMap::new(tensors);
     let model = m.load_model(&w, dev)?;
     Ok((m, w, model))
 }
@@ -174,6 +404,7 @@ pub fn read_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {
         return candle_core::safetensors::load(path, &Device::Cpu)
             .map_err(|e| file_err(format!("cannot read safetensors: {e}")));
     }
+    check_pth_sizes(path)?;
     let tensors = candle_core::pickle::read_all(path).map_err(|e| {
         let msg = e.to_string();
         if msg.contains("non-contiguous") {
@@ -204,15 +435,18 @@ fn get<'a>(v: &'a Value, key: &str) -> Option<&'a Value> {
 }
 
 fn req_usize(v: &Value, key: &str) -> Result<usize> {
-    get(v, key)
-        .and_then(|x| {
-            x.as_u64()
-                .or_else(|| x.as_str().and_then(|s| s.parse().ok()))
-        })
-        .map(|x| x as usize)
+    let x =
+        get(v, key).ok_or_else(|| Error::Config(format!("model parameter `{key}` is missing")))?;
+    x.as_u64()
+        .or_else(|| x.as_str().and_then(|s| s.trim().parse().ok()))
+        .and_then(|x| usize::try_from(x).ok())
         .ok_or_else(|| {
+            let shown = match x {
+                Value::String(s) => s.clone(),
+                other => serde_json::to_string(other).unwrap_or_default(),
+            };
             Error::Config(format!(
-                "model parameter `{key}` is missing or not a positive integer"
+                "model parameter `{key}` is {shown}, not a non-negative integer"
             ))
         })
 }
@@ -224,6 +458,12 @@ fn opt_str<'a>(v: &'a Value, key: &str) -> Option<&'a str> {
 fn ch_multi(v: &Value, default: &[usize]) -> Result<Vec<usize>> {
     match get(v, "ch_multi") {
         None => Ok(default.to_vec()),
+        Some(Value::Array(a)) if !limits::LEVELS.contains(&a.len()) => Err(Error::Config(format!(
+            "`ch_multi` has {} entries, outside the accepted {}..={}",
+            a.len(),
+            limits::LEVELS.start(),
+            limits::LEVELS.end()
+        ))),
         Some(Value::Array(a)) => a
             .iter()
             .map(|x| {
@@ -283,6 +523,7 @@ pub fn face_config_from_args(params: &Value, audio_dim: usize) -> Result<FaceUne
     } else {
         cfg
     };
+    check_face_sizes(&cfg)?;
     cfg.validate()?;
     Ok(cfg)
 }
@@ -311,6 +552,7 @@ pub fn head_config_from_args(params: &Value) -> Result<HeadUnetConfig> {
             .unwrap_or(8),
         final_activation: Activation::parse(opt_str(params, "final_activation"))?,
     };
+    check_head_sizes(&cfg)?;
     cfg.validate()?;
     Ok(cfg)
 }
@@ -333,6 +575,7 @@ pub fn diffusion_from_args(
 ) -> Result<(DiffusionConfig, Option<NoiseConfig>)> {
     let schedule = NoiseSchedule::parse(opt_str(params, "noise_schedule").unwrap_or("cosine"))?;
     let steps = req_usize(params, "diffusion_steps")?;
+    check_range("diffusion_steps", steps, &limits::DIFFUSION_STEPS)?;
     if let Some(m) = get(params, "model_mean_type") {
         let name = enum_name(m).unwrap_or_default();
         if name != "START_X" {
@@ -357,7 +600,11 @@ pub fn diffusion_from_args(
     }
     let noise = match get(params, "noise_cfg") {
         None => None,
-        Some(n) => Some(noise_from_args(n)?),
+        Some(n) => {
+            let n = noise_from_args(n)?;
+            check_noise(&n)?;
+            Some(n)
+        }
     };
     Ok((
         DiffusionConfig {
@@ -514,7 +761,9 @@ pub fn convert_checkpoint(
     args_yml: Option<&Path>,
     out_dir: &Path,
 ) -> Result<ModelManifest> {
-    let w = WeightMap::new(read_tensors(checkpoint)?);
+    let tensors = read_tensors(checkpoint)?;
+    check_weight_dtypes(&tensors, checkpoint)?;
+    let w = WeightMap::new(tensors);
     let (kind, params, diffusion, noise, source) = match args_yml {
         Some(p) => {
             let a = import_args_yml(p)?;
@@ -600,6 +849,7 @@ pub fn convert_checkpoint(
         }
     }
     // Proves the configuration loads strictly before anything is written.
+    manifest.check_limits()?;
     manifest.load_model(&w, &Device::Cpu)?;
     std::fs::create_dir_all(out_dir).map_err(|e| Error::Io {
         path: out_dir.to_path_buf(),

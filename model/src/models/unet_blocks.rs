@@ -85,9 +85,16 @@ impl WeightMap {
         }
     }
 
-    /// The tensor `name` as f32 on `device`, which must have exactly `shape`.
+    /// The tensor `name` as f32 on `device`, which must have exactly `shape` and be stored as a
+    /// floating-point type (an integer tensor would be converted by value).
     pub fn get(&self, name: &str, shape: &[usize], device: &Device) -> Result<Tensor> {
         let t = matching(&self.tensors, name, shape)?;
+        if !t.dtype().is_float() {
+            return Err(Error::Config(format!(
+                "tensor `{name}` is stored as {:?}; model weights must be floating point",
+                t.dtype()
+            )));
+        }
         self.mark(name);
         Ok(t.to_dtype(DType::F32)?.to_device(device)?)
     }

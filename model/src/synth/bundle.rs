@@ -30,6 +30,13 @@ pub const BUNDLE_FORMAT: &str = "facecast-holistic";
 pub const BUNDLE_VERSION: u32 = 1;
 /// Longest `stream_window` a bundle may ask for (10 s at 30 fps).
 pub const MAX_STREAM_WINDOW: usize = 300;
+/// Classifier-free guidance scales a bundle (and `--guidance`) may give: 0 is unconditional, 1
+/// conditional only, the authors use 0.5 and the plugin offers 0–2; past a few the motion is
+/// extrapolated far beyond anything trained.
+pub const GUIDANCE_RANGE: std::ops::RangeInclusive<f64> = 0.0..=10.0;
+/// Most identity classes a bundle's default `identity` may name (the model's own count is
+/// checked when it loads).
+pub const MAX_IDENTITY: usize = 4095;
 
 /// The authors' HDTF head-pose statistics: model space = (pose − mean) / std.
 pub const HDTF_HEAD_MEAN: [f32; 3] = [-0.058_550_13, -0.002_828_8, -0.019_640_26];
@@ -138,6 +145,34 @@ impl Bundle {
                 path: path.into(),
                 message: format!("offline_steps: {e}"),
             })?;
+        }
+        if !GUIDANCE_RANGE.contains(&b.guidance) {
+            return Err(Error::File {
+                path: path.into(),
+                message: format!(
+                    "`guidance` is {}, outside the accepted {}..={}",
+                    b.guidance,
+                    GUIDANCE_RANGE.start(),
+                    GUIDANCE_RANGE.end()
+                ),
+            });
+        }
+        if b.identity > MAX_IDENTITY {
+            return Err(Error::File {
+                path: path.into(),
+                message: format!(
+                    "`identity` is {}, outside the accepted 0..={MAX_IDENTITY}",
+                    b.identity
+                ),
+            });
+        }
+        if let Some(m) = b.head_mean {
+            if m.iter().any(|v| !v.is_finite()) {
+                return Err(Error::File {
+                    path: path.into(),
+                    message: format!("`head_mean` {m:?} must be finite"),
+                });
+            }
         }
         if let Some(s) = b.head_std {
             if s.iter().any(|v| !(v.is_finite() && *v > 0.0)) {

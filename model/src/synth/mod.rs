@@ -190,10 +190,12 @@ impl Holistic {
                 unet.config().num_identity_classes.saturating_sub(1)
             )));
         }
-        if !opts.guidance.is_finite() {
+        if !bundle::GUIDANCE_RANGE.contains(&opts.guidance) {
             return Err(Error::InvalidInput(format!(
-                "guidance {} is not a number",
-                opts.guidance
+                "guidance {} is outside the accepted {}..={}",
+                opts.guidance,
+                bundle::GUIDANCE_RANGE.start(),
+                bundle::GUIDANCE_RANGE.end()
             )));
         }
         opts.head = with_head;

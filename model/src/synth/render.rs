@@ -69,6 +69,31 @@ pub fn render(
             )));
         }
     }
+    // A clip shorter than the models' shortest window (a word, a click) is rendered padded with
+    // silence to that window, as the streaming engine does, and cut back to its own frames.
+    let shortest = synth.min_window();
+    if total < shortest {
+        let mut audio = audio16k.to_vec();
+        audio.resize(sample_of_frame(shortest as u64) as usize, 0.0);
+        let padded_edit = edit.map(|(values, keep)| {
+            let mut v = values.to_vec();
+            v.resize(shortest * ch, 0.0);
+            let pad = |k: &[bool]| {
+                let mut k = k.to_vec();
+                k.resize(shortest, false);
+                k
+            };
+            let keep = Keep {
+                face: pad(&keep.face),
+                head: pad(&keep.head),
+            };
+            (v, keep)
+        });
+        let edit = padded_edit.as_ref().map(|(v, k)| (v.as_slice(), k));
+        let mut out = render(synth, &audio, edit, opts, progress)?;
+        out.truncate(total * ch);
+        return Ok(out);
+    }
     // Normalise over the whole clip once (the authors' processor), then cut windows from it.
     let x = normalize_audio(audio16k)?;
     let (w, overlap, starts) = window_starts(total, m, opts);

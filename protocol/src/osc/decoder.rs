@@ -1,11 +1,18 @@
 //! Datagrams → frames, reassembling frames that were split over several datagrams
 //! ([`Decoder`], facecast's own streams: frame header required). Streams of other senders go
 //! through [`super::LenientDecoder`].
+//!
+//! Reassembly memory is bounded whatever arrives: at most [`MAX_PENDING`] incomplete frames,
+//! each of at most [`MAX_FRAME_PARTS`] parts, and at most [`MAX_PENDING_BYTES`] held for them
+//! all. Beyond that the incomplete frames that started first are dropped (and counted as
+//! incomplete). A part whose frame index matches an incomplete frame but which does not belong
+//! to it (other part count, time, time tag or namespace, or a different part in a slot already
+//! filled: a restarted stream, or stale parts) replaces that frame instead of being rejected.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use rosc::{OscMessage, OscPacket};
+use rosc::{OscMessage, OscPacket, OscType};
 
 use super::config::{validate_namespace, DecoderConfig, Profile};
 use super::names::{NameMatching, ResolvedNames};
@@ -16,8 +23,44 @@ use crate::error::{Error, Result};
 use crate::frame::Frame;
 use crate::layout::Layout;
 
-/// Most frames kept waiting for missing parts; the oldest is dropped beyond this.
-const MAX_PENDING: usize = 8;
+/// Most frames kept waiting for missing parts; the one that started first is dropped beyond
+/// this.
+pub const MAX_PENDING: usize = 8;
+
+/// Most parts (datagrams) a frame may announce for reassembly; a frame announcing more is
+/// rejected. facecast splits a frame into a few parts except for `flame` vertices: 5023 FLAME
+/// vertices with every other group (50 expressions, rotations, eyes, 52 ARKit weights) at the
+/// smallest datagram size, 576 bytes, take 165 parts bundled and 147 unbundled under the
+/// default namespace `/facecast/default`, and at most 300 under any namespace (bundled, a
+/// 121-byte one); at the default 1472 bytes at most 89 (tested below). Memory is bounded by
+/// [`MAX_PENDING_BYTES`], not by this.
+pub const MAX_FRAME_PARTS: u32 = 320;
+
+/// Most bytes the messages of all incomplete frames may hold together (as decoded: each
+/// argument is a `rosc::OscType`, 32 bytes on 64-bit targets). A 5023-vertex frame holds about
+/// 0.5 MB, so this keeps eight of them.
+pub const MAX_PENDING_BYTES: usize = 4 << 20;
+
+/// Memory held by a decoded message (its struct, address and arguments).
+fn message_bytes(m: &OscMessage) -> usize {
+    let heap: usize = m
+        .args
+        .iter()
+        .map(|a| match a {
+            OscType::String(s) => s.capacity(),
+            OscType::Blob(b) => b.capacity(),
+            _ => 0,
+        })
+        .sum();
+    std::mem::size_of::<OscMessage>()
+        + m.addr.capacity()
+        + m.args.capacity() * std::mem::size_of::<OscType>()
+        + heap
+}
+
+fn messages_bytes(messages: &[OscMessage]) -> usize {
+    messages.iter().map(message_bytes).sum()
+}
 
 /// A decoded frame and what came with it.
 #[derive(Clone, Debug, PartialEq)]
@@ -51,6 +94,22 @@ struct Pending {
     namespace: Option<String>,
     parts: Vec<Option<Vec<OscMessage>>>,
     received: u32,
+    /// Memory its messages hold ([`message_bytes`]).
+    bytes: usize,
+    /// When it started, in frames started by this decoder (the lowest is evicted first).
+    seq: u64,
+}
+
+/// [`Header::parse`], and at most [`MAX_FRAME_PARTS`] parts.
+fn parse_header(m: &OscMessage) -> Result<Header> {
+    let h = Header::parse(m)?;
+    if h.parts > MAX_FRAME_PARTS {
+        return Err(Error::Malformed(format!(
+            "{}: frame {} announces {} parts, more than the {MAX_FRAME_PARTS} a frame may have",
+            m.addr, h.index, h.parts
+        )));
+    }
+    Ok(h)
 }
 
 /// Decodes the datagrams of one profile into frames. Feed it every datagram received;
@@ -60,6 +119,10 @@ pub struct Decoder {
     pub(super) names: ResolvedNames,
     pending: BTreeMap<u64, Pending>,
     unbundled: Option<Pending>,
+    /// Bytes held by `pending` and `unbundled` together.
+    held: usize,
+    /// Frames started so far (the next [`Pending::seq`]).
+    started: u64,
     last_layout: Option<Arc<Layout>>,
     pub(super) stats: DecoderStats,
 }
@@ -83,6 +146,8 @@ impl Decoder {
             names,
             pending: BTreeMap::new(),
             unbundled: None,
+            held: 0,
+            started: 0,
             last_layout: None,
             stats: DecoderStats::default(),
         })
@@ -91,6 +156,59 @@ impl Decoder {
     /// Counters so far.
     pub fn stats(&self) -> DecoderStats {
         self.stats
+    }
+
+    /// Bytes the messages of incomplete frames hold now (at most [`MAX_PENDING_BYTES`]).
+    pub fn pending_bytes(&self) -> usize {
+        self.held
+    }
+
+    /// Incomplete frames waiting for parts now (bundled ones, and the unbundled frame being
+    /// collected).
+    pub fn pending_frames(&self) -> usize {
+        self.pending.len() + usize::from(self.unbundled.is_some())
+    }
+
+    fn next_seq(&mut self) -> u64 {
+        self.started += 1;
+        self.started
+    }
+
+    /// Drops the bundled incomplete frame that started first, except `keep`; false if none.
+    fn evict_oldest(&mut self, keep: Option<u64>) -> bool {
+        let oldest = self
+            .pending
+            .iter()
+            .filter(|(k, _)| Some(**k) != keep)
+            .min_by_key(|(_, p)| p.seq)
+            .map(|(k, _)| *k);
+        match oldest.and_then(|k| self.pending.remove(&k)) {
+            Some(p) => {
+                self.held -= p.bytes;
+                self.stats.incomplete += 1;
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Drops the unbundled frame being collected, if any.
+    fn drop_unbundled(&mut self) {
+        if let Some(p) = self.unbundled.take() {
+            self.held -= p.bytes;
+            self.stats.incomplete += 1;
+        }
+    }
+
+    /// Makes room for `bytes` more, evicting incomplete frames that started first (never
+    /// `keep`). False if even then they would not fit.
+    fn make_room(&mut self, bytes: usize, keep: Option<u64>) -> bool {
+        while self.held + bytes > MAX_PENDING_BYTES {
+            if !self.evict_oldest(keep) {
+                return false;
+            }
+        }
+        true
     }
 
     /// Decode one datagram. Returns the frame it completes, if any.
@@ -146,7 +264,7 @@ impl Decoder {
                         first.addr
                     ))
                 })?;
-                let header = Header::parse(first)?;
+                let header = parse_header(first)?;
                 if header.count as usize != rest.len() {
                     return Err(Error::Malformed(format!(
                         "frame {} part {}: header announces {} messages, the bundle has {}",
@@ -161,22 +279,23 @@ impl Decoder {
             }
             OscPacket::Message(m) => {
                 if let Some(namespace) = self.header_namespace(&m.addr)? {
-                    let header = Header::parse(&m)?;
+                    let header = parse_header(&m)?;
                     if header.part != 0 || header.count != 0 {
                         return Err(Error::Malformed(format!(
                             "{}: a bare header must be part 0 with count 0, found part {} count {}",
                             m.addr, header.part, header.count
                         )));
                     }
-                    if self.unbundled.take().is_some() {
-                        self.stats.incomplete += 1;
-                    }
+                    self.drop_unbundled();
+                    let seq = self.next_seq();
                     let mut p = Pending {
                         header,
                         tag: None,
                         namespace,
                         parts: Vec::new(),
                         received: 1,
+                        bytes: 0,
+                        seq,
                     };
                     if header.parts == 1 {
                         return self.finish(&mut p).map(Some);
@@ -185,15 +304,27 @@ impl Decoder {
                     self.unbundled = Some(p);
                     return Ok(None);
                 }
-                let mut p = self.unbundled.take().ok_or_else(|| {
-                    Error::Malformed(format!(
+                let Some(index) = self.unbundled.as_ref().map(|p| p.header.index) else {
+                    return Err(Error::Malformed(format!(
                         "{} arrived outside a frame (no frame header before it)",
                         m.addr
-                    ))
-                })?;
+                    )));
+                };
+                let bytes = message_bytes(&m);
+                if !self.make_room(bytes, None) {
+                    self.drop_unbundled();
+                    return Err(Error::Malformed(format!(
+                        "frame {index}: its parts would hold more than {MAX_PENDING_BYTES} bytes; \
+                         dropped"
+                    )));
+                }
+                let mut p = self.unbundled.take().expect("checked above");
                 p.parts.push(Some(vec![m]));
                 p.received += 1;
+                p.bytes += bytes;
+                self.held += bytes;
                 if p.received == p.header.parts {
+                    self.held -= p.bytes;
                     return self.finish(&mut p).map(Some);
                 }
                 self.unbundled = Some(p);
@@ -247,45 +378,63 @@ impl Decoder {
         namespace: Option<String>,
         messages: Vec<OscMessage>,
     ) -> Result<Option<DecodedFrame>> {
-        if !self.pending.contains_key(&header.index) {
-            if self.pending.len() >= MAX_PENDING {
-                self.pending.pop_first();
-                self.stats.incomplete += 1;
+        let bytes = messages_bytes(&messages);
+        if let Some(p) = self.pending.get(&header.index) {
+            let other_frame = p.header.parts != header.parts
+                || p.header.time.to_bits() != header.time.to_bits()
+                || p.tag != tag
+                || p.namespace != namespace;
+            match p.parts.get(header.part as usize).and_then(Option::as_ref) {
+                Some(earlier) if !other_frame && *earlier == messages => {
+                    return Err(Error::Malformed(format!(
+                        "frame {}: part {} received twice",
+                        header.index, header.part
+                    )));
+                }
+                // A newer frame with this index (a restarted stream) or stale parts of an old
+                // one: the incomplete frame is dropped and this part starts the new one.
+                Some(_) => self.replace(header.index),
+                None if other_frame => self.replace(header.index),
+                None => {}
             }
+        }
+        if !self.pending.contains_key(&header.index) {
+            while self.pending.len() >= MAX_PENDING {
+                self.evict_oldest(None);
+            }
+            let seq = self.next_seq();
             self.pending.insert(
                 header.index,
                 Pending {
                     header,
                     tag,
-                    namespace: namespace.clone(),
+                    namespace,
                     parts: vec![None; header.parts as usize],
                     received: 0,
+                    bytes: 0,
+                    seq,
                 },
             );
+        }
+        if !self.make_room(bytes, Some(header.index)) {
+            // This frame alone would hold too much: drop it.
+            if let Some(p) = self.pending.remove(&header.index) {
+                self.held -= p.bytes;
+                self.stats.incomplete += 1;
+            }
+            return Err(Error::Malformed(format!(
+                "frame {}: its parts would hold more than {MAX_PENDING_BYTES} bytes; dropped",
+                header.index
+            )));
         }
         let p = self
             .pending
             .get_mut(&header.index)
             .ok_or_else(|| Error::Malformed("internal: pending frame vanished".into()))?;
-        if p.header.parts != header.parts
-            || p.header.time.to_bits() != header.time.to_bits()
-            || p.tag != tag
-            || p.namespace != namespace
-        {
-            return Err(Error::Malformed(format!(
-                "frame {}: part {} disagrees with earlier parts (parts, time, time tag or namespace)",
-                header.index, header.part
-            )));
-        }
-        let slot = &mut p.parts[header.part as usize];
-        if slot.is_some() {
-            return Err(Error::Malformed(format!(
-                "frame {}: part {} received twice",
-                header.index, header.part
-            )));
-        }
-        *slot = Some(messages);
+        p.parts[header.part as usize] = Some(messages);
         p.received += 1;
+        p.bytes += bytes;
+        self.held += bytes;
         if p.received < p.header.parts {
             return Ok(None);
         }
@@ -293,7 +442,16 @@ impl Decoder {
             .pending
             .remove(&header.index)
             .ok_or_else(|| Error::Malformed("internal: pending frame vanished".into()))?;
+        self.held -= p.bytes;
         self.finish(&mut p).map(Some)
+    }
+
+    /// Drops the incomplete frame `index` (counted as incomplete).
+    fn replace(&mut self, index: u64) {
+        if let Some(p) = self.pending.remove(&index) {
+            self.held -= p.bytes;
+            self.stats.incomplete += 1;
+        }
     }
 
     fn finish(&mut self, p: &mut Pending) -> Result<DecodedFrame> {
@@ -327,5 +485,210 @@ impl Decoder {
             namespace: p.namespace.clone(),
             parts: p.header.parts,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use rosc::{OscBundle, OscTime};
+
+    use super::*;
+    use crate::layout::Group;
+    use crate::osc::{Encoder, OscConfig, Packing};
+
+    const NS: &str = "/facecast/default";
+
+    /// A bundled part of frame `index` as a hostile or stale sender makes it: the header, then
+    /// one `<ns>/arkit` message of `floats` floats.
+    fn part(index: u32, part: u32, parts: u32, floats: usize) -> Vec<u8> {
+        let header = OscMessage {
+            addr: format!("{NS}/frame"),
+            args: vec![
+                OscType::Int(index as i32),
+                OscType::Float(index as f32 / 30.0),
+                OscType::Int(part as i32),
+                OscType::Int(parts as i32),
+                OscType::Int(1),
+            ],
+        };
+        let body = OscMessage {
+            addr: format!("{NS}/arkit"),
+            args: vec![OscType::Float(0.5); floats],
+        };
+        rosc::encoder::encode(&OscPacket::Bundle(OscBundle {
+            timetag: OscTime::from((0, 1)),
+            content: vec![OscPacket::Message(header), OscPacket::Message(body)],
+        }))
+        .unwrap()
+    }
+
+    fn arkit_frame(layout: &Arc<Layout>, index: u64, v: f32) -> Frame {
+        Frame::new(layout.clone(), index, index as f64 / 30.0, vec![v; 52]).unwrap()
+    }
+
+    /// Frames 0–7 of a good stream, decoded: each must come out.
+    fn good_frames_decode(dec: &mut Decoder) {
+        let enc = Encoder::new(OscConfig::arkit()).unwrap();
+        let layout = Arc::new(Layout::new(vec![Group::Arkit]).unwrap());
+        let mut got = vec![];
+        for k in 0..8 {
+            for d in enc
+                .encode(&arkit_frame(&layout, k, 0.25), NtpTime::IMMEDIATELY)
+                .unwrap()
+            {
+                if let Some(f) = dec.push(&d).unwrap() {
+                    got.push(f.frame.index());
+                }
+            }
+        }
+        assert_eq!(got, (0..8).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn frames_announcing_too_many_parts_are_refused_and_hold_nothing() {
+        // The measured attack: 8 frames × 4095 of 4096 parts.
+        let mut dec = Decoder::new(OscConfig::arkit().decoder()).unwrap();
+        for index in 0..8 {
+            let template = part(index, 0, 4096, 1);
+            let at = find_part_offset(&template);
+            for p in 0..4095i32 {
+                let mut d = template.clone();
+                // The header's `part` argument: patch the bytes rather than re-encode.
+                d[at..at + 4].copy_from_slice(&p.to_be_bytes());
+                let e = dec.push(&d).unwrap_err().to_string();
+                assert!(e.contains("4096 parts") && e.contains("320"), "{e}");
+            }
+        }
+        assert_eq!(dec.pending_bytes(), 0);
+        assert_eq!(dec.pending_frames(), 0);
+        good_frames_decode(&mut dec);
+    }
+
+    /// Offset of the header's `part` argument in a datagram made by [`part`].
+    fn find_part_offset(d: &[u8]) -> usize {
+        let a = part(0, 0x1234_5678, 0x7fff_ffff, 1);
+        assert_eq!(a.len(), d.len());
+        a.windows(4)
+            .position(|w| w == 0x1234_5678i32.to_be_bytes())
+            .unwrap()
+    }
+
+    #[test]
+    fn stale_parts_are_bounded_in_bytes_and_newer_frames_replace_them() {
+        // 8 frames × 319 of 320 parts of 16 kB each would hold about 330 MB decoded.
+        let mut dec = Decoder::new(OscConfig::arkit().decoder()).unwrap();
+        let mut most = 0;
+        for index in 0..8 {
+            for p in 0..319 {
+                // A frame that alone would pass the bound is dropped (and may start again).
+                match dec.push(&part(index, p, 320, 4000)) {
+                    Ok(f) => assert!(f.is_none()),
+                    Err(e) => assert!(e.to_string().contains("would hold more than"), "{e}"),
+                }
+                most = most.max(dec.pending_bytes());
+            }
+        }
+        assert!(most <= MAX_PENDING_BYTES, "{most} bytes held");
+        assert!(dec.pending_bytes() > MAX_PENDING_BYTES / 2);
+        // The stale frames 0–7 (320 parts) do not reject the good frames 0–7 (1 part).
+        good_frames_decode(&mut dec);
+        assert!(dec.pending_bytes() <= MAX_PENDING_BYTES);
+    }
+
+    #[test]
+    fn a_restarted_stream_replaces_a_stale_frame_with_the_same_index() {
+        let layout =
+            Arc::new(Layout::new(vec![Group::Arkit, Group::Vertices { count: 400 }]).unwrap());
+        let frame = |v: f32| {
+            let mut values = vec![v; 52];
+            values.extend(std::iter::repeat_n(v, 1200));
+            Frame::new(layout.clone(), 3, 0.1, values).unwrap()
+        };
+        let enc = Encoder::new(OscConfig::flame()).unwrap();
+        let old = enc.encode(&frame(0.25), NtpTime::IMMEDIATELY).unwrap();
+        let new = enc.encode(&frame(0.75), NtpTime::IMMEDIATELY).unwrap();
+        assert!(old.len() > 2 && old.len() == new.len());
+        let mut dec = Decoder::new(OscConfig::flame().decoder()).unwrap();
+        // The old frame 3 lost its last part; the restarted stream's frame 3 comes whole.
+        for d in &old[..old.len() - 1] {
+            assert!(dec.push(d).unwrap().is_none());
+        }
+        let mut out = None;
+        for d in &new {
+            if let Some(f) = dec.push(d).unwrap() {
+                out = Some(f);
+            }
+        }
+        let f = out.expect("the new frame 3 decodes");
+        assert!(f.frame.values().iter().all(|v| *v == 0.75));
+        assert_eq!(dec.stats().incomplete, 1);
+        assert_eq!(dec.pending_bytes(), 0);
+        // An identical duplicate part is still an error.
+        dec.push(&new[0]).unwrap();
+        let e = dec.push(&new[0]).unwrap_err().to_string();
+        assert!(e.contains("received twice"), "{e}");
+    }
+
+    /// The largest frame facecast sends: 5023 vertices and every other group.
+    fn largest_frame() -> Frame {
+        let layout = Arc::new(
+            Layout::new(vec![
+                Group::Expression { count: 50 },
+                Group::Global,
+                Group::Neck,
+                Group::Jaw,
+                Group::Eyes,
+                Group::Arkit,
+                Group::Vertices { count: 5023 },
+            ])
+            .unwrap(),
+        );
+        let n = layout.len();
+        Frame::new(layout, 7, 0.25, (0..n).map(|i| i as f32 * 1e-3).collect()).unwrap()
+    }
+
+    fn parts_for(namespace_len: usize, max_datagram: usize, packing: Packing) -> Option<usize> {
+        let character = "c".repeat(namespace_len - "/facecast/".len());
+        let mut cfg = OscConfig::flame().with_character(&character);
+        cfg.max_datagram = max_datagram;
+        cfg.packing = packing;
+        let enc = Encoder::new(cfg).ok()?;
+        enc.encode(&largest_frame(), NtpTime::IMMEDIATELY)
+            .ok()
+            .map(|d| d.len())
+    }
+
+    #[test]
+    fn the_part_cap_is_above_what_facecast_sends() {
+        // The documented figures of MAX_FRAME_PARTS.
+        let most = |m| {
+            (NS.len()..=256)
+                .flat_map(|l| [Packing::Bundled, Packing::Unbundled].map(|p| parts_for(l, m, p)))
+                .flatten()
+                .max()
+        };
+        assert_eq!(parts_for(NS.len(), 576, Packing::Bundled), Some(165));
+        assert_eq!(parts_for(NS.len(), 576, Packing::Unbundled), Some(147));
+        // Over every namespace length (1472 bytes: 89 at 256 bytes; 576: 300 at 121 bytes).
+        assert_eq!(most(1472), Some(89));
+        assert_eq!(most(576), Some(300));
+        assert!(most(576).unwrap() < MAX_FRAME_PARTS as usize);
+        // And such a frame decodes, both ways.
+        for packing in [Packing::Bundled, Packing::Unbundled] {
+            let mut cfg = OscConfig::flame();
+            cfg.max_datagram = 576;
+            cfg.packing = packing;
+            let enc = Encoder::new(cfg.clone()).unwrap();
+            let mut dec = Decoder::new(cfg.decoder()).unwrap();
+            let frame = largest_frame();
+            let out: Vec<DecodedFrame> = enc
+                .encode(&frame, NtpTime::IMMEDIATELY)
+                .unwrap()
+                .iter()
+                .filter_map(|d| dec.push(d).unwrap())
+                .collect();
+            assert_eq!(out.len(), 1);
+            assert_eq!(out[0].frame.values(), frame.values());
+        }
     }
 }

@@ -44,7 +44,7 @@ pub use config::{
     Profile, ProfileOptions, VmcOptions, DEFAULT_CHARACTER, DEFAULT_MAX_DATAGRAM,
     MAX_DATAGRAM_LIMIT, MIN_DATAGRAM, OSCJACK_MAX_DATAGRAM,
 };
-pub use decoder::{DecodedFrame, Decoder, DecoderStats};
+pub use decoder::{DecodedFrame, Decoder, DecoderStats, MAX_FRAME_PARTS, MAX_PENDING_BYTES};
 pub use encoder::Encoder;
 pub use lenient::{
     LenientDecoder, LenientStats, Problem, ProblemKind, Received, ReceivedFrame, MAX_NAME_BYTES,

@@ -4,14 +4,13 @@
 use rosc::{OscBundle, OscMessage, OscPacket, OscType};
 
 use super::config::Packing;
+use super::decoder::MAX_FRAME_PARTS;
 use super::ntp::NtpTime;
 use crate::error::{Error, Result};
 
 /// Deepest bundle nesting accepted when decoding (facecast never nests; the bound keeps a
 /// crafted packet from recursing deeply).
 pub const MAX_BUNDLE_DEPTH: usize = 4;
-/// Most parts one frame may be split into.
-pub(crate) const MAX_PARTS: u32 = 4096;
 /// Size of an OSC bundle's fixed head: `#bundle\0` and the 8-byte time tag.
 const BUNDLE_HEAD: usize = 16;
 
@@ -69,9 +68,9 @@ impl Header {
                         m.addr
                     )));
                 }
-                if *parts as u32 > MAX_PARTS {
+                if *parts as u32 > MAX_FRAME_PARTS {
                     return Err(Error::Malformed(format!(
-                        "{}: {parts} parts is more than {MAX_PARTS}",
+                        "{}: {parts} parts is more than {MAX_FRAME_PARTS}",
                         m.addr
                     )));
                 }
@@ -193,10 +192,10 @@ pub(crate) fn packetize(
         }
     };
     let parts = groups.len() as u32;
-    if parts > MAX_PARTS {
+    if parts > MAX_FRAME_PARTS {
         return Err(Error::Encode {
             frame: index,
-            message: format!("frame needs {parts} datagrams, more than {MAX_PARTS}"),
+            message: format!("frame needs {parts} datagrams, more than {MAX_FRAME_PARTS}"),
         });
     }
 

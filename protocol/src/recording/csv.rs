@@ -13,28 +13,76 @@ use crate::error::{Error, Result};
 use crate::frame::Frame;
 use crate::layout::Layout;
 
+/// The header line `# facecast-recording {header JSON}` (with its newline).
+fn header_line(header: &RecordingHeader) -> Result<String> {
+    let json =
+        serde_json::to_string(header).map_err(|e| Error::recording("header", e.to_string()))?;
+    Ok(format!("# {FORMAT_NAME} {json}\n"))
+}
+
+/// The header line and the column names.
+pub(crate) fn write_head<W: Write>(out: &mut W, header: &RecordingHeader) -> Result<()> {
+    out.write_all(header_line(header)?.as_bytes())?;
+    write!(out, "frame,time")?;
+    for name in header.layout.channel_names() {
+        write!(out, ",{name}")?;
+    }
+    out.write_all(b"\n")?;
+    Ok(())
+}
+
+/// One frame's row, with its newline.
+pub(crate) fn row(line: &mut String, f: &Frame) {
+    line.push_str(&f.index().to_string());
+    line.push(',');
+    line.push_str(&fmt_f64(f.time()));
+    for v in f.values() {
+        line.push(',');
+        line.push_str(&fmt_f32(*v));
+    }
+    line.push('\n');
+}
+
+/// Copies a CSV recording from `input` to `out` with its header line replaced by `header`'s
+/// (e.g. metadata known only at the end of a [`super::RecordingWriter`]). The layout must stay
+/// the same; the rest of the file is copied unchanged. Returns the bytes copied after the
+/// header line.
+pub fn replace_csv_header<R: BufRead, W: Write>(
+    mut input: R,
+    header: &RecordingHeader,
+    mut out: W,
+) -> Result<u64> {
+    let mut first = String::new();
+    input.read_line(&mut first)?;
+    let old = first
+        .strip_prefix('#')
+        .map(str::trim_start)
+        .and_then(|r| r.strip_prefix(FORMAT_NAME))
+        .ok_or_else(|| {
+            Error::recording("line 1", format!("not a `# {FORMAT_NAME}` header line"))
+        })?;
+    let old: RecordingHeader = serde_json::from_str(old.trim())
+        .map_err(|e| Error::recording("line 1 (header JSON)", json_error(e).to_string()))?;
+    if old.layout != header.layout {
+        return Err(Error::recording(
+            "line 1",
+            "the new header's layout differs from the file's",
+        ));
+    }
+    out.write_all(header_line(header)?.as_bytes())?;
+    let n = std::io::copy(&mut input, &mut out)?;
+    out.flush()?;
+    Ok(n)
+}
+
 impl Recording {
     /// Write the recording as CSV (header line, column names, one row per frame).
     pub fn write_csv<W: Write>(&self, mut out: W) -> Result<()> {
-        let header = serde_json::to_string(self.header())
-            .map_err(|e| Error::recording("header", e.to_string()))?;
-        writeln!(out, "# {FORMAT_NAME} {header}")?;
-        write!(out, "frame,time")?;
-        for name in self.layout().channel_names() {
-            write!(out, ",{name}")?;
-        }
-        out.write_all(b"\n")?;
+        write_head(&mut out, self.header())?;
         let mut line = String::new();
         for f in self.frames() {
             line.clear();
-            line.push_str(&f.index().to_string());
-            line.push(',');
-            line.push_str(&fmt_f64(f.time()));
-            for v in f.values() {
-                line.push(',');
-                line.push_str(&fmt_f32(*v));
-            }
-            line.push('\n');
+            row(&mut line, f);
             out.write_all(line.as_bytes())?;
         }
         out.flush()?;
@@ -180,6 +228,31 @@ mod tests {
             "frame,time,jaw.x,jaw.y,jaw.z,expression.0,expression.1"
         );
         assert_eq!(Recording::from_csv_str(&s).unwrap(), r);
+    }
+
+    #[test]
+    fn a_writer_writes_what_write_csv_writes_and_the_header_can_be_replaced() {
+        let r = sample();
+        let mut w = super::super::RecordingWriter::csv(Vec::new(), r.header().clone()).unwrap();
+        for f in r.frames() {
+            w.push(f).unwrap();
+        }
+        let text = w.finish().unwrap();
+        assert_eq!(
+            String::from_utf8(text.clone()).unwrap(),
+            r.to_csv_string().unwrap()
+        );
+        let mut h = r.header().clone();
+        h.metadata
+            .insert("chunk_starts".into(), serde_json::json!([0, 1]));
+        let mut out = Vec::new();
+        replace_csv_header(text.as_slice(), &h, &mut out).unwrap();
+        let back = Recording::from_csv_str(std::str::from_utf8(&out).unwrap()).unwrap();
+        assert_eq!(back.header(), &h);
+        assert_eq!(back.frames(), r.frames());
+        let mut other = h.clone();
+        other.layout = Layout::new(vec![Group::Jaw]).unwrap();
+        assert!(replace_csv_header(text.as_slice(), &other, Vec::new()).is_err());
     }
 
     #[test]

@@ -46,45 +46,92 @@ pub(crate) fn json_error(e: serde_json::Error) -> Error {
     Error::recording(format!("line {} column {}", e.line(), e.column()), message)
 }
 
+/// [`json_error`] for a whole recording: a file that ends too early says it was cut off.
+fn recording_error(e: serde_json::Error) -> Error {
+    if e.classify() != serde_json::error::Category::Eof {
+        return json_error(e);
+    }
+    Error::recording(
+        format!("line {} column {}", e.line(), e.column()),
+        "the file ends before the recording does (no closing `]}`): it was cut off, e.g. by \
+         a crash while it was written; every complete line after the first is one frame \
+         (PROTOCOL.md §8 says how to recover them)",
+    )
+}
+
+/// The header's fields and `"frames":[` (the first line of the file); the metadata only if
+/// `with_metadata` (a [`super::RecordingWriter`] writes it after the frames).
+pub(crate) fn write_head<W: Write>(
+    out: &mut W,
+    h: &RecordingHeader,
+    with_metadata: bool,
+) -> Result<()> {
+    let json = |v: &dyn erased::Ser| v.to_json();
+    write!(out, "{{\"format\":{},", json(&h.format)?)?;
+    write!(out, "\"version\":{},", h.version)?;
+    write!(out, "\"layout\":{},", json(&h.layout)?)?;
+    write!(out, "\"fps\":{},", fmt_f64(h.fps))?;
+    if let Some(sr) = h.sample_rate {
+        write!(out, "\"sample_rate\":{sr},")?;
+    }
+    if let Some(m) = &h.model {
+        write!(out, "\"model\":{},", json(m)?)?;
+    }
+    if let Some(seed) = h.seed {
+        write!(out, "\"seed\":{seed},")?;
+    }
+    if with_metadata && !h.metadata.is_empty() {
+        write!(out, "\"metadata\":{},", json(&h.metadata)?)?;
+    }
+    write!(out, "\"frames\":[")?;
+    Ok(())
+}
+
+/// One frame: a new line (after the previous frame's comma unless `first`) and the frame.
+pub(crate) fn frame_line(line: &mut String, f: &Frame, first: bool) {
+    use std::fmt::Write as _;
+    line.push_str(if first { "\n" } else { ",\n" });
+    let _ = write!(
+        line,
+        "{{\"index\":{},\"time\":{},\"values\":[",
+        f.index(),
+        fmt_f64(f.time())
+    );
+    for (j, v) in f.values().iter().enumerate() {
+        if j > 0 {
+            line.push(',');
+        }
+        line.push_str(&fmt_f32(*v));
+    }
+    line.push_str("]}");
+}
+
+/// The end of the frames list, the metadata if any (a [`super::RecordingWriter`]'s), and `}`.
+pub(crate) fn write_tail<W: Write>(
+    out: &mut W,
+    metadata: &serde_json::Map<String, serde_json::Value>,
+) -> Result<()> {
+    out.write_all(b"\n]")?;
+    if !metadata.is_empty() {
+        let m = serde_json::to_string(metadata)
+            .map_err(|e| Error::recording("metadata", e.to_string()))?;
+        write!(out, ",\"metadata\":{m}")?;
+    }
+    out.write_all(b"}\n")?;
+    Ok(())
+}
+
 impl Recording {
     /// Write the recording as JSON.
     pub fn write_json<W: Write>(&self, mut out: W) -> Result<()> {
-        let h = self.header();
-        let json = |v: &dyn erased::Ser| v.to_json();
-        write!(out, "{{\"format\":{},", json(&h.format)?)?;
-        write!(out, "\"version\":{},", h.version)?;
-        write!(out, "\"layout\":{},", json(&h.layout)?)?;
-        write!(out, "\"fps\":{},", fmt_f64(h.fps))?;
-        if let Some(sr) = h.sample_rate {
-            write!(out, "\"sample_rate\":{sr},")?;
-        }
-        if let Some(m) = &h.model {
-            write!(out, "\"model\":{},", json(m)?)?;
-        }
-        if let Some(seed) = h.seed {
-            write!(out, "\"seed\":{seed},")?;
-        }
-        if !h.metadata.is_empty() {
-            write!(out, "\"metadata\":{},", json(&h.metadata)?)?;
-        }
-        write!(out, "\"frames\":[")?;
+        write_head(&mut out, self.header(), true)?;
+        let mut line = String::new();
         for (i, f) in self.frames().iter().enumerate() {
-            let sep = if i == 0 { "\n" } else { ",\n" };
-            write!(
-                out,
-                "{sep}{{\"index\":{},\"time\":{},\"values\":[",
-                f.index(),
-                fmt_f64(f.time())
-            )?;
-            for (j, v) in f.values().iter().enumerate() {
-                if j > 0 {
-                    out.write_all(b",")?;
-                }
-                out.write_all(fmt_f32(*v).as_bytes())?;
-            }
-            out.write_all(b"]}")?;
+            line.clear();
+            frame_line(&mut line, f, i == 0);
+            out.write_all(line.as_bytes())?;
         }
-        out.write_all(b"\n]}\n")?;
+        write_tail(&mut out, &serde_json::Map::new())?;
         out.flush()?;
         Ok(())
     }
@@ -99,13 +146,13 @@ impl Recording {
     /// Read a JSON recording. Syntax errors name the line and column; content errors name the
     /// field (`frames[12]`, `header`).
     pub fn read_json<R: Read>(input: R) -> Result<Recording> {
-        let raw: RawRecording = serde_json::from_reader(input).map_err(json_error)?;
+        let raw: RawRecording = serde_json::from_reader(input).map_err(recording_error)?;
         Recording::from_raw(raw)
     }
 
     /// Read a JSON recording from a string.
     pub fn from_json_str(s: &str) -> Result<Recording> {
-        let raw: RawRecording = serde_json::from_str(s).map_err(json_error)?;
+        let raw: RawRecording = serde_json::from_str(s).map_err(recording_error)?;
         Recording::from_raw(raw)
     }
 
@@ -188,6 +235,70 @@ mod tests {
         let r = sample();
         let s = r.to_json_string().unwrap();
         assert_eq!(Recording::from_json_str(&s).unwrap(), r);
+    }
+
+    #[test]
+    fn a_writer_writes_what_write_json_writes_with_the_metadata_last() {
+        let r = sample();
+        let mut w = super::super::RecordingWriter::json(Vec::new(), r.header().clone()).unwrap();
+        for f in r.frames() {
+            w.push(f).unwrap();
+        }
+        w.metadata_mut()
+            .insert("chunk_starts".into(), serde_json::json!([0, 2]));
+        let text = String::from_utf8(w.finish().unwrap()).unwrap();
+        // The first line is the header, then one frame per line.
+        let lines: Vec<&str> = text.lines().collect();
+        assert!(lines[0].ends_with("\"frames\":[") && !lines[0].contains("metadata"));
+        assert_eq!(lines.len(), 2 + r.frames().len());
+        let back = Recording::from_json_str(&text).unwrap();
+        let mut want = r.clone();
+        want.metadata_mut()
+            .insert("chunk_starts".into(), serde_json::json!([0, 2]));
+        assert_eq!(back, want);
+        assert_eq!(
+            back.frames()
+                .iter()
+                .flat_map(|f| f.values().iter().map(|v| v.to_bits()))
+                .collect::<Vec<_>>(),
+            r.frames()
+                .iter()
+                .flat_map(|f| f.values().iter().map(|v| v.to_bits()))
+                .collect::<Vec<_>>()
+        );
+        // Without metadata the text is write_json's, byte for byte.
+        let mut h = r.header().clone();
+        h.metadata.clear();
+        let mut plain = Recording::new(h.clone()).unwrap();
+        let mut w = super::super::RecordingWriter::json(Vec::new(), h).unwrap();
+        for f in r.frames() {
+            plain.push(f.clone()).unwrap();
+            w.push(f).unwrap();
+        }
+        assert_eq!(
+            String::from_utf8(w.finish().unwrap()).unwrap(),
+            plain.to_json_string().unwrap()
+        );
+        // Frames out of order are refused and not written.
+        let mut w = super::super::RecordingWriter::json(Vec::new(), r.header().clone()).unwrap();
+        w.push(&r.frames()[1]).unwrap();
+        let before = w.get_mut().len();
+        assert!(w.push(&r.frames()[0]).is_err());
+        assert_eq!(w.get_mut().len(), before);
+        assert_eq!(w.frames(), 1);
+    }
+
+    #[test]
+    fn a_cut_off_recording_says_so() {
+        let s = sample().to_json_string().unwrap();
+        for cut in [s.len() - 3, s.len() - 40, s.find("\n").unwrap() + 1] {
+            let e = Recording::from_json_str(&s[..cut]).unwrap_err().to_string();
+            assert!(e.contains("cut off") && e.contains("line "), "{e}");
+            let e = Recording::read_json(&s.as_bytes()[..cut])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("cut off"), "{e}");
+        }
     }
 
     #[test]

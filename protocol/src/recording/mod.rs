@@ -3,10 +3,14 @@
 //!
 //! This is also the per-clip motion file of the training dataset, so the header is general:
 //! anything specific to one use goes into `metadata`.
+//!
+//! [`RecordingWriter`] writes the same formats frame by frame, as a stream makes them, so a
+//! recording never has to be held in memory and a crash leaves every frame written so far.
 
 pub mod csv;
 pub mod json;
 
+use std::io::Write;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -164,27 +168,12 @@ impl Recording {
     /// follow the last one, or a value is not finite (JSON cannot hold NaN or infinities).
     pub fn push(&mut self, frame: Frame) -> Result<()> {
         let location = format!("frame {}", self.frames.len());
-        if **frame.layout() != *self.layout {
-            return Err(Error::recording(
-                location,
-                "frame layout differs from the recording's layout",
-            ));
-        }
-        if let Some(last) = self.frames.last() {
-            if frame.index() <= last.index() {
-                return Err(Error::recording(
-                    location,
-                    format!(
-                        "frame index {} does not follow the previous index {}",
-                        frame.index(),
-                        last.index()
-                    ),
-                ));
-            }
-        }
-        frame
-            .check_finite()
-            .map_err(|e| Error::recording(location, e.to_string()))?;
+        check_next(
+            &self.layout,
+            self.frames.last().map(Frame::index),
+            &frame,
+            location,
+        )?;
         // Share one layout allocation across frames.
         let frame = if Arc::ptr_eq(frame.layout(), &self.layout) {
             frame
@@ -221,6 +210,146 @@ impl Recording {
             },
             other => other,
         })
+    }
+}
+
+/// Checks that `frame` can follow a frame with index `last` in a recording of `layout`.
+fn check_next(layout: &Layout, last: Option<u64>, frame: &Frame, location: String) -> Result<()> {
+    if **frame.layout() != *layout {
+        return Err(Error::recording(
+            location,
+            "frame layout differs from the recording's layout",
+        ));
+    }
+    if let Some(last) = last {
+        if frame.index() <= last {
+            return Err(Error::recording(
+                location,
+                format!(
+                    "frame index {} does not follow the previous index {last}",
+                    frame.index()
+                ),
+            ));
+        }
+    }
+    frame
+        .check_finite()
+        .map_err(|e| Error::recording(location, e.to_string()))
+}
+
+/// Writes a recording frame by frame, as it is made: the header first, then each frame as it
+/// is [pushed](Self::push), one line each, then (at [`Self::finish`]) the closing part. The
+/// frames are checked as [`Recording::push`] checks them.
+///
+/// - JSON: the same text as [`Recording::write_json`], except that `"metadata"` (if any) comes
+///   after `"frames"`, written by [`Self::finish`], so it may change until then (a JSON object's
+///   fields may come in any order; every reader takes them so). The first line is the header
+///   and `"frames":[`, then one frame per line.
+/// - CSV: the same text as [`Recording::write_csv`]. The header line, with the metadata, is
+///   written at the start; [`replace_csv_header`](csv::replace_csv_header) rewrites it.
+///
+/// Each frame reaches `out` in one `write_all` call; [`Self::flush`] passes it on.
+pub struct RecordingWriter<W: Write> {
+    out: W,
+    header: RecordingHeader,
+    csv: bool,
+    frames: usize,
+    last_index: Option<u64>,
+    line: String,
+}
+
+impl<W: Write> RecordingWriter<W> {
+    /// A JSON recording to `out`: writes the header (all but the metadata) at once.
+    pub fn json(mut out: W, header: RecordingHeader) -> Result<Self> {
+        header.validate("header")?;
+        json::write_head(&mut out, &header, false)?;
+        Ok(Self::new(out, header, false))
+    }
+
+    /// A CSV recording to `out`: writes the header line and the column names at once.
+    pub fn csv(mut out: W, header: RecordingHeader) -> Result<Self> {
+        header.validate("header")?;
+        csv::write_head(&mut out, &header)?;
+        Ok(Self::new(out, header, true))
+    }
+
+    /// A JSON or CSV recording, by `path`'s extension (CSV if it ends in `.csv`), as
+    /// [`Recording::save`] chooses.
+    pub fn for_path(out: W, header: RecordingHeader, path: &Path) -> Result<Self> {
+        if is_csv(path) {
+            Self::csv(out, header)
+        } else {
+            Self::json(out, header)
+        }
+    }
+
+    fn new(out: W, header: RecordingHeader, csv: bool) -> Self {
+        Self {
+            out,
+            header,
+            csv,
+            frames: 0,
+            last_index: None,
+            line: String::new(),
+        }
+    }
+
+    /// The header (its metadata as it will be written, for JSON).
+    pub fn header(&self) -> &RecordingHeader {
+        &self.header
+    }
+
+    /// The metadata. JSON: written by [`Self::finish`], so changes made until then are kept.
+    /// CSV: it was written in the first line at the start; later changes are not written.
+    pub fn metadata_mut(&mut self) -> &mut serde_json::Map<String, serde_json::Value> {
+        &mut self.header.metadata
+    }
+
+    /// Whether this writes CSV.
+    pub fn is_csv(&self) -> bool {
+        self.csv
+    }
+
+    /// Frames written so far.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    /// Appends a frame (one line, in one `write_all` call). Errors as [`Recording::push`] if
+    /// the frame cannot follow the last one; then nothing is written.
+    pub fn push(&mut self, frame: &Frame) -> Result<()> {
+        let location = format!("frame {}", self.frames);
+        check_next(&self.header.layout, self.last_index, frame, location)?;
+        self.line.clear();
+        if self.csv {
+            csv::row(&mut self.line, frame);
+        } else {
+            json::frame_line(&mut self.line, frame, self.frames == 0);
+        }
+        self.out.write_all(self.line.as_bytes())?;
+        self.frames += 1;
+        self.last_index = Some(frame.index());
+        Ok(())
+    }
+
+    /// Flushes `out`.
+    pub fn flush(&mut self) -> Result<()> {
+        self.out.flush()?;
+        Ok(())
+    }
+
+    /// `out`, mutably (e.g. to sync it).
+    pub fn get_mut(&mut self) -> &mut W {
+        &mut self.out
+    }
+
+    /// Writes the closing part (JSON: `]`, the metadata, `}`), flushes and returns `out`.
+    pub fn finish(mut self) -> Result<W> {
+        if !self.csv {
+            json::write_tail(&mut self.out, &self.header.metadata)?;
+        }
+        self.out.flush()?;
+        Ok(self.out)
     }
 }
 

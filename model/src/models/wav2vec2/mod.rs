@@ -191,6 +191,58 @@ impl Wav2Vec2Config {
         t
     }
 
+    /// Every size within [`limits`], before anything is computed or allocated from it; the
+    /// error names the field, its value and the range.
+    fn check_sizes(&self) -> Result<()> {
+        use crate::models::manifest::check_range;
+        check_range("hidden_size", self.hidden_size, &limits::HIDDEN)?;
+        check_range("num_hidden_layers", self.num_hidden_layers, &limits::LAYERS)?;
+        check_range(
+            "num_attention_heads",
+            self.num_attention_heads,
+            &limits::HEADS,
+        )?;
+        check_range(
+            "intermediate_size",
+            self.intermediate_size,
+            &limits::INTERMEDIATE,
+        )?;
+        check_range("conv_dim length", self.conv_dim.len(), &limits::CONV_LAYERS)?;
+        for (field, v, range) in [
+            ("conv_dim", &self.conv_dim, &limits::HIDDEN),
+            ("conv_kernel", &self.conv_kernel, &limits::CONV_KERNEL),
+            ("conv_stride", &self.conv_stride, &limits::CONV_STRIDE),
+        ] {
+            for (i, x) in v.iter().enumerate() {
+                check_range(&format!("{field}[{i}]"), *x, range)?;
+            }
+        }
+        // Bounded entries of at most 16 layers: the product cannot overflow u128.
+        let stride: u128 = self.conv_stride.iter().map(|s| *s as u128).product();
+        check_range(
+            "total conv_stride",
+            stride,
+            &(1..=*limits::TOTAL_STRIDE.end() as u128),
+        )?;
+        check_range(
+            "num_conv_pos_embeddings",
+            self.num_conv_pos_embeddings,
+            &limits::CONV_KERNEL,
+        )?;
+        check_range(
+            "num_conv_pos_embedding_groups",
+            self.num_conv_pos_embedding_groups,
+            &limits::HIDDEN,
+        )?;
+        if !(self.layer_norm_eps > 0.0 && self.layer_norm_eps <= 1.0) {
+            return Err(Error::Config(format!(
+                "`layer_norm_eps` is {}, outside the accepted (0, 1]",
+                self.layer_norm_eps
+            )));
+        }
+        Ok(())
+    }
+
     /// Checks every value the model depends on; unsupported ones are named.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::Config(m));
@@ -202,6 +254,7 @@ impl Wav2Vec2Config {
             }
         }
         self.norm()?;
+        self.check_sizes()?;
         let n = self.conv_dim.len();
         if n == 0 || self.conv_kernel.len() != n || self.conv_stride.len() != n {
             return bad(format!(
@@ -259,6 +312,30 @@ impl Wav2Vec2Config {
         }
         Ok(())
     }
+}
+
+/// The ranges of a Hugging Face `config.json`'s sizes (base: 768 wide, 12 layers of 12 heads,
+/// 3072 feed-forward, 7 CNN layers of 512 channels, kernels up to 10, strides up to 5, total
+/// stride 320, a 128-tap positional convolution; large: 1024, 24 layers, 16 heads, 4096).
+pub mod limits {
+    use std::ops::RangeInclusive;
+
+    /// `hidden_size`, each `conv_dim` and `num_conv_pos_embedding_groups`.
+    pub const HIDDEN: RangeInclusive<usize> = 1..=8192;
+    /// `num_hidden_layers`.
+    pub const LAYERS: RangeInclusive<usize> = 1..=128;
+    /// `num_attention_heads`.
+    pub const HEADS: RangeInclusive<usize> = 1..=256;
+    /// `intermediate_size`.
+    pub const INTERMEDIATE: RangeInclusive<usize> = 1..=65_536;
+    /// CNN layers (`conv_dim` entries).
+    pub const CONV_LAYERS: RangeInclusive<usize> = 1..=16;
+    /// Each `conv_kernel`, and `num_conv_pos_embeddings`.
+    pub const CONV_KERNEL: RangeInclusive<usize> = 1..=1024;
+    /// Each `conv_stride`.
+    pub const CONV_STRIDE: RangeInclusive<usize> = 1..=64;
+    /// The product of the strides, samples per CNN frame (one frame per second at most).
+    pub const TOTAL_STRIDE: RangeInclusive<usize> = 1..=16_000;
 }
 
 /// The processor's normalisation (`Wav2Vec2FeatureExtractor(do_normalize=True)`):
@@ -419,29 +496,16 @@ impl Wav2Vec2Model {
         }
     }
 
-    /// Loads a `.safetensors` file or a PyTorch `.bin`/`.pt`/`.pth` state dict.
+    /// Loads a `.safetensors` file or a PyTorch `.bin`/`.pt`/`.pth` state dict (sizes checked
+    /// against the file and every tensor floating point, as for the U-Nets' weights).
     pub fn from_weights_file(path: impl AsRef<Path>, cfg: &Wav2Vec2Config) -> Result<Self> {
         let path = path.as_ref();
-        let file_err = |e: candle_core::Error| Error::File {
-            path: path.into(),
-            message: e.to_string(),
-        };
-        let vb = if path.extension().is_some_and(|e| e == "safetensors") {
-            let bytes = std::fs::read(path).map_err(|source| Error::Io {
-                path: path.into(),
-                source,
-            })?;
-            VarBuilder::from_buffered_safetensors(bytes, DType::F32, &Device::Cpu)
-                .map_err(file_err)?
-        } else {
-            VarBuilder::from_pth(path, DType::F32, &Device::Cpu).map_err(|e| Error::File {
-                path: path.into(),
-                message: format!(
-                    "{e} (if it says non-contiguous, re-save it with `torch.save({{k: v.contiguous() for k, v in sd.items()}}, ...)` or convert to safetensors)"
-                ),
-            })?
-        };
-        Self::load(vb, cfg)
+        let tensors = crate::models::manifest::read_tensors(path)?;
+        crate::models::manifest::check_weight_dtypes(&tensors, path)?;
+        Self::load(
+            VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu),
+            cfg,
+        )
     }
 
     /// Runs every linear and CNN convolution on AMX tiles in bfloat16 (sums in f32) from now on,

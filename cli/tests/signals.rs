@@ -1,0 +1,99 @@
+//! Every stop of a real `facecast stream` child process (SIGINT, SIGTERM, SIGHUP) is seen within
+//! a window or so, and the run ends with its recording and stats complete.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use facecast_protocol::Recording;
+
+/// The first 8 s of the repository's speech sample, in a fresh folder.
+fn speech(name: &str) -> (PathBuf, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("facecast-sig-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/speech/hello.wav");
+    let mut r = hound::WavReader::open(src).unwrap();
+    let spec = r.spec();
+    let n = 8 * spec.sample_rate as usize * spec.channels as usize;
+    let samples: Vec<i16> = r.samples::<i16>().take(n).map(Result::unwrap).collect();
+    let wav = dir.join("speech.wav");
+    let mut w = hound::WavWriter::create(&wav, spec).unwrap();
+    samples.iter().for_each(|s| w.write_sample(*s).unwrap());
+    w.finalize().unwrap();
+    (dir, wav)
+}
+
+/// Streams the clip at its real-time pace, sends `signal` after `after`, and returns how long
+/// the process took to end after it, its exit status, the recording and the stats.
+fn stop_with(
+    signal: &str,
+    after: Duration,
+    extra: &[&str],
+) -> (Duration, i32, Recording, serde_json::Value) {
+    let (dir, wav) = speech(&format!("{signal}{}", extra.len()));
+    let (rec, stats) = (dir.join("r.json"), dir.join("s.json"));
+    let mut child = Command::new(env!("CARGO_BIN_EXE_facecast"))
+        .args(["stream", wav.to_str().unwrap(), "--quiet", "--record"])
+        .arg(&rec)
+        .arg("--stats")
+        .arg(&stats)
+        .args(extra)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(after);
+    let sent = Instant::now();
+    let ok = Command::new("kill")
+        .args([&format!("-{signal}"), &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(ok.success(), "kill -{signal}");
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            sent.elapsed() < Duration::from_secs(20),
+            "facecast still running 20 s after SIG{signal}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let took = sent.elapsed();
+    let recording = Recording::load(&rec)
+        .unwrap_or_else(|e| panic!("SIG{signal}: the recording {}: {e}", rec.display()));
+    let stats: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    (took, status.code().unwrap_or(-1), recording, stats)
+}
+
+#[test]
+fn int_term_and_hup_stop_the_stream_and_keep_the_recording_and_stats() {
+    for signal in ["INT", "TERM", "HUP"] {
+        let (took, code, rec, stats) = stop_with(signal, Duration::from_secs(4), &[]);
+        assert_eq!(code, 0, "SIG{signal}: exit status");
+        // A balanced window is 16 frames (0.53 s) of audio; the model takes a fraction of it.
+        assert!(
+            took < Duration::from_secs(3),
+            "SIG{signal}: ended {took:?} after"
+        );
+        let n = rec.frames().len();
+        // About 4 s of the 8 s clip were heard: the frames owed for them, not the whole clip.
+        assert!((60..=210).contains(&n), "SIG{signal}: {n} frames");
+        let indices: Vec<u64> = rec.frames().iter().map(|f| f.index()).collect();
+        assert_eq!(indices, (0..n as u64).collect::<Vec<_>>(), "SIG{signal}");
+        assert_eq!(stats["frames"], n as u64, "SIG{signal}");
+        assert_eq!(stats["stopped_by"], "stopped by the user", "SIG{signal}");
+    }
+}
+
+#[test]
+fn a_stream_far_behind_real_time_still_stops_at_once() {
+    // A window per frame at the model's full step count, never made cheaper: several times
+    // slower than real time, so seconds of audio wait in the input ring.
+    let slow = ["--hop", "1", "--steps", "full", "--no-adapt"];
+    let (took, code, rec, stats) = stop_with("INT", Duration::from_secs(4), &slow);
+    assert_eq!(code, 0);
+    assert!(took < Duration::from_secs(3), "ended {took:?} after SIGINT");
+    assert_eq!(stats["stopped_by"], "stopped by the user");
+    assert_eq!(stats["frames"], rec.frames().len() as u64);
+}
