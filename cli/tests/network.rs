@@ -4,6 +4,8 @@
 //! while a healthy receiver beside the failing one still gets every frame; and `facecast
 //! monitor` on loopback by default, not held up by stale parts of earlier frames.
 
+mod common;
+
 use std::io::{BufRead, BufReader, Read};
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
@@ -15,20 +17,9 @@ use facecast_protocol::osc::{Decoder, Encoder, NtpTime, OscConfig};
 use facecast_protocol::{Frame, Group, Layout, Recording};
 use rosc::{OscBundle, OscMessage, OscPacket, OscTime, OscType};
 
-/// The first 3 s of the repository's speech sample (90 frames), in a fresh folder.
+/// The first 3 s of the repository's speech sample, in a fresh folder.
 fn speech(name: &str) -> (PathBuf, PathBuf) {
-    let dir = std::env::temp_dir().join(format!("facecast-net-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/speech/hello.wav");
-    let mut r = hound::WavReader::open(src).unwrap();
-    let spec = r.spec();
-    let n = 3 * spec.sample_rate as usize * spec.channels as usize;
-    let samples: Vec<i16> = r.samples::<i16>().take(n).map(Result::unwrap).collect();
-    let wav = dir.join("speech.wav");
-    let mut w = hound::WavWriter::create(&wav, spec).unwrap();
-    samples.iter().for_each(|s| w.write_sample(*s).unwrap());
-    w.finalize().unwrap();
-    (dir, wav)
+    common::speech_dir("net", name, 3.0)
 }
 
 fn s(p: &Path) -> &str {

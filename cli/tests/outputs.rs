@@ -6,6 +6,8 @@
 //! The full-disk tests mount a tmpfs, which needs root (as on CI); run by another user they
 //! say so and pass without checking anything.
 
+mod common;
+
 use std::io::Write;
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
@@ -71,21 +73,6 @@ fn scratch(name: &str) -> Scratch {
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     Scratch(d)
-}
-
-/// The first `seconds` of `assets/speech/hello.wav` (12 s of speech) in `dir`.
-fn clip(dir: &Path, seconds: f64) -> PathBuf {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/speech/hello.wav");
-    let mut r = hound::WavReader::open(&src).unwrap();
-    let spec = r.spec();
-    let n = (seconds * spec.sample_rate as f64) as usize * spec.channels as usize;
-    let out = dir.join(format!("speech-{seconds}s.wav"));
-    let mut w = hound::WavWriter::create(&out, spec).unwrap();
-    for v in r.samples::<i16>().take(n) {
-        w.write_sample(v.unwrap()).unwrap();
-    }
-    w.finalize().unwrap();
-    out
 }
 
 /// Names of the temporary files (`.NAME.tmp-…`) in `dir`.
@@ -181,7 +168,7 @@ fn check_full_disk(err: &str, target: &Path, before: &[u8]) {
 #[test]
 fn render_on_a_full_disk_keeps_the_previous_file() {
     let d = scratch("render-full");
-    let wav = clip(&d, 2.0);
+    let wav = common::hello_clip(&d, 2.0);
     let Some(fs) = Tmpfs::mount("render") else {
         return;
     };
@@ -206,7 +193,7 @@ fn render_on_a_full_disk_keeps_the_previous_file() {
 #[test]
 fn stream_record_on_a_full_disk_keeps_the_previous_file() {
     let d = scratch("record-full");
-    let wav = clip(&d, 2.0);
+    let wav = common::hello_clip(&d, 2.0);
     let Some(fs) = Tmpfs::mount("record") else {
         return;
     };
@@ -226,7 +213,7 @@ fn stream_record_on_a_full_disk_keeps_the_previous_file() {
 #[test]
 fn stream_stats_on_a_full_disk_keeps_the_previous_file() {
     let d = scratch("stats-full");
-    let wav = clip(&d, 2.0);
+    let wav = common::hello_clip(&d, 2.0);
     let Some(fs) = Tmpfs::mount("stats") else {
         return;
     };
@@ -241,7 +228,7 @@ fn stream_stats_on_a_full_disk_keeps_the_previous_file() {
 #[test]
 fn plot_on_a_full_disk_keeps_the_previous_file() {
     let d = scratch("plot-full");
-    let wav = clip(&d, 2.0);
+    let wav = common::hello_clip(&d, 2.0);
     let anim = d.join("a.json");
     ok(&["render", s(&wav), "-o", s(&anim)]);
     let Some(fs) = Tmpfs::mount("plot") else {
@@ -280,7 +267,7 @@ fn bundle_on_a_full_disk_keeps_the_previous_file() {
 #[test]
 fn the_same_file_for_two_outputs_is_an_error_before_the_model_loads() {
     let d = scratch("same");
-    let wav = clip(&d, 2.0);
+    let wav = common::hello_clip(&d, 2.0);
     std::fs::create_dir_all(d.join("sub")).unwrap();
     let (a, same) = (d.join("x.json"), d.join("sub/../x.json"));
     // A model that does not exist: the error must come before it is loaded.
@@ -330,7 +317,7 @@ fn the_same_file_for_two_outputs_is_an_error_before_the_model_loads() {
 #[test]
 fn an_unwritable_output_is_an_error_before_any_work() {
     let d = scratch("unwritable");
-    let wav = clip(&d, 2.0);
+    let wav = common::hello_clip(&d, 2.0);
     let no_model = d.join("no-such-model/holistic.json");
     let bad = "/nonexistent/dir/r.json";
     for (cmd, opt) in [
@@ -373,7 +360,7 @@ fn an_unwritable_output_is_an_error_before_any_work() {
 #[test]
 fn a_finished_stream_renames_its_recording_and_leaves_no_temporary_file() {
     let d = scratch("finished");
-    let wav = clip(&d, 2.0);
+    let wav = common::hello_clip(&d, 2.0);
     for name in ["r.json", "r.csv"] {
         let (rec, stats) = (d.join(name), d.join(format!("{name}.stats.json")));
         // Over a previous file, which the new one replaces.
@@ -422,7 +409,7 @@ fn receiver() -> (String, Arc<Mutex<Vec<u64>>>) {
 #[test]
 fn a_killed_stream_leaves_every_frame_sent_in_the_temporary_file() {
     let d = scratch("killed");
-    let wav = clip(&d, 6.0);
+    let wav = common::hello_clip(&d, 6.0);
     let rec = d.join("r.json");
     let (to, got) = receiver();
     // Paced (real time): 6 s of speech; killed once 2 s of frames have left.

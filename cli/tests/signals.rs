@@ -1,7 +1,9 @@
 //! Every stop of a real `facecast stream` child process (SIGINT, SIGTERM, SIGHUP) is seen within
 //! a window or so, and the run ends with its recording and stats complete.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -9,18 +11,7 @@ use facecast_protocol::Recording;
 
 /// The first 8 s of the repository's speech sample, in a fresh folder.
 fn speech(name: &str) -> (PathBuf, PathBuf) {
-    let dir = std::env::temp_dir().join(format!("facecast-sig-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/speech/hello.wav");
-    let mut r = hound::WavReader::open(src).unwrap();
-    let spec = r.spec();
-    let n = 8 * spec.sample_rate as usize * spec.channels as usize;
-    let samples: Vec<i16> = r.samples::<i16>().take(n).map(Result::unwrap).collect();
-    let wav = dir.join("speech.wav");
-    let mut w = hound::WavWriter::create(&wav, spec).unwrap();
-    samples.iter().for_each(|s| w.write_sample(*s).unwrap());
-    w.finalize().unwrap();
-    (dir, wav)
+    common::speech_dir("sig", name, 8.0)
 }
 
 /// Streams the clip at its real-time pace, sends `signal` after `after`, and returns how long

@@ -19,18 +19,7 @@ use rosc::OscPacket;
 
 /// The first 3 s of the repository's speech sample, in a fresh folder.
 fn speech(name: &str) -> (PathBuf, PathBuf) {
-    let dir = std::env::temp_dir().join(format!("facecast-rx-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/speech/hello.wav");
-    let mut r = hound::WavReader::open(src).unwrap();
-    let spec = r.spec();
-    let n = 3 * spec.sample_rate as usize * spec.channels as usize;
-    let samples: Vec<i16> = r.samples::<i16>().take(n).map(Result::unwrap).collect();
-    let wav = dir.join("speech.wav");
-    let mut w = hound::WavWriter::create(&wav, spec).unwrap();
-    samples.iter().for_each(|s| w.write_sample(*s).unwrap());
-    w.finalize().unwrap();
-    (dir, wav)
+    common::speech_dir("rx", name, 3.0)
 }
 
 fn s(p: &Path) -> &str {

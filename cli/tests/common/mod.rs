@@ -91,3 +91,27 @@ pub fn model_dir(name: &str) -> (PathBuf, PathBuf) {
     w.finalize().unwrap();
     (bundle, wav)
 }
+
+/// The first `seconds` of `assets/speech/hello.wav` (12 s of real speech) as a WAV in `dir`.
+pub fn hello_clip(dir: &Path, seconds: f64) -> PathBuf {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/speech/hello.wav");
+    let mut r = hound::WavReader::open(&src).unwrap();
+    let spec = r.spec();
+    let n = (seconds * spec.sample_rate as f64) as usize * spec.channels as usize;
+    let out = dir.join(format!("speech-{seconds}s.wav"));
+    let mut w = hound::WavWriter::create(&out, spec).unwrap();
+    for v in r.samples::<i16>().take(n) {
+        w.write_sample(v.unwrap()).unwrap();
+    }
+    w.finalize().unwrap();
+    out
+}
+
+/// A fresh folder `facecast-<tag>-<pid>-<name>` in the temp dir holding [`hello_clip`] of
+/// `seconds`: (folder, WAV).
+pub fn speech_dir(tag: &str, name: &str, seconds: f64) -> (PathBuf, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("facecast-{tag}-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let wav = hello_clip(&dir, seconds);
+    (dir, wav)
+}

@@ -689,17 +689,23 @@ mod tests {
         }
     }
 
-    fn runner() -> Runner<Indexer> {
-        // Jaw values are not clamped, so the index survives the shaping.
-        let layout = Layout::new(vec![facecast_protocol::Group::Jaw]).unwrap();
-        let model = Indexer(Arc::new(layout.clone()));
+    /// A balanced runner of an [`Indexer`] with `layout`, recording every frame.
+    fn runner_for(layout: Arc<Layout>) -> Runner<Indexer> {
+        let model = Indexer(layout.clone());
         let plan = WindowPlan::from_preset(Preset::Balanced, 4).unwrap();
         let mut r = Runner::new(
             Some(Scheduler::new(model, plan).unwrap()),
             StreamOptions::default(),
         );
-        r.set_recorder(Some(Recorder::for_layout(layout).unwrap()));
+        r.set_recorder(Some(Recorder::for_layout((*layout).clone()).unwrap()));
         r
+    }
+
+    fn runner() -> Runner<Indexer> {
+        // Jaw values are not clamped, so the index survives the shaping.
+        runner_for(Arc::new(
+            Layout::new(vec![facecast_protocol::Group::Jaw]).unwrap(),
+        ))
     }
 
     /// (index, value of the first channel) of every frame recorded.
@@ -797,13 +803,7 @@ mod tests {
         // The index (0, 1, 2, …) in every channel: ARKit weights above 1 are clamped, the jaw
         // keeps its value.
         let layout = Arc::new(Layout::new(vec![Group::Jaw, Group::Arkit]).unwrap());
-        let model = Indexer(layout.clone());
-        let plan = WindowPlan::from_preset(Preset::Balanced, 4).unwrap();
-        let mut r = Runner::new(
-            Some(Scheduler::new(model, plan).unwrap()),
-            StreamOptions::default(),
-        );
-        r.set_recorder(Some(Recorder::for_layout((*layout).clone()).unwrap()));
+        let mut r = runner_for(layout);
         let mut src = Script::new(vec![(Event::Audio { arrival: None }, 16_000)]);
         run(&mut r, &mut src, &AtomicBool::new(false), &mut Fixed).unwrap();
         let (_, parts) = r.finish(&src);
@@ -821,13 +821,7 @@ mod tests {
     fn shaping_scales_the_motion_and_holds_the_head() {
         use facecast_protocol::Group;
         let layout = Arc::new(Layout::new(vec![Group::Jaw, Group::Neck]).unwrap());
-        let model = Indexer(layout.clone());
-        let plan = WindowPlan::from_preset(Preset::Balanced, 4).unwrap();
-        let mut r = Runner::new(
-            Some(Scheduler::new(model, plan).unwrap()),
-            StreamOptions::default(),
-        );
-        r.set_recorder(Some(Recorder::for_layout((*layout).clone()).unwrap()));
+        let mut r = runner_for(layout);
         r.set_shaping(Shaping {
             gain: 0.5,
             head: false,
