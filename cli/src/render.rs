@@ -14,7 +14,7 @@ use crate::output::{self, AtomicFile};
 
 #[derive(Args, Debug)]
 pub struct RenderArgs {
-    /// Speech (WAV, any rate and channel count).
+    /// Speech: WAV, FLAC, MP3 or Ogg Vorbis, any rate and channel count; `-` reads standard input.
     pub audio: PathBuf,
     /// Output animation: `.json` (facecast recording) or `.csv`.
     #[arg(long, short)]

@@ -9,7 +9,7 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use facecast_engine::audio::live::{self, LiveOptions};
-use facecast_engine::audio::{read_wav, to_mono, ChannelSelect};
+use facecast_engine::audio::{read_audio, to_mono, ChannelSelect};
 use facecast_engine::rig::retarget::names_for_map;
 use facecast_engine::run::{self, add_send_report, Fixed, Runner, StreamOptions, StreamStats};
 use facecast_engine::sink::{OscDestination, OscSender, Recorder, SendMode};
@@ -101,7 +101,7 @@ pub struct OutputArgs {
 
 #[derive(Args, Debug)]
 pub struct StreamArgs {
-    /// Speech (WAV).
+    /// Speech: WAV, FLAC, MP3 or Ogg Vorbis, any rate and channel count; `-` reads standard input.
     pub audio: PathBuf,
     /// Feed the file as fast as possible instead of at its real-time pace.
     #[arg(long)]
@@ -407,7 +407,7 @@ fn run_engine<S: Source>(
 }
 
 pub fn run_stream(a: StreamArgs) -> Result<()> {
-    let clip = read_wav(&a.audio)?;
+    let clip = read_audio(&a.audio)?;
     let mono = to_mono(&clip, a.channel.parse::<ChannelSelect>()?)?;
     let mut source: Box<dyn Source> = if a.fast {
         Box::new(FileSource::new(&mono, clip.sample_rate)?)

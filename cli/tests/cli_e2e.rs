@@ -213,7 +213,8 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("junk.wav") && err.contains("not a readable WAV"),
+        err.contains("junk.wav")
+            && err.contains("not an audio file facecast reads (WAV, FLAC, MP3 and Ogg Vorbis)"),
         "{err}"
     );
     assert!(!err.contains("panicked"), "{err}");
@@ -229,4 +230,60 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         err.contains("missing.wav") && !err.contains("panicked"),
         "{err}"
     );
+}
+
+#[test]
+fn render_reads_flac_mp3_ogg_and_a_pipe() {
+    let (bundle, _) = model_dir("formats");
+    let dir = bundle.parent().unwrap();
+    let audio = |name: &str| {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../engine/tests/data/audio")
+            .join(name)
+    };
+    let render = |input: &str, out: &std::path::Path, stdin: Option<&str>| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_facecast"));
+        cmd.args(["render", input, "-o", out.to_str().unwrap()])
+            .args(["--model", bundle.to_str().unwrap(), "--seed", "5"])
+            .env_remove("RUST_BACKTRACE");
+        if let Some(file) = stdin {
+            cmd.stdin(std::fs::File::open(audio(file)).unwrap());
+        }
+        let o = cmd.output().unwrap();
+        assert!(
+            o.status.success(),
+            "{input}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        Recording::load(out).unwrap()
+    };
+    let wav = render(
+        audio("speech.wav").to_str().unwrap(),
+        &dir.join("wav.json"),
+        None,
+    );
+    assert_eq!(wav.frames().len(), 45);
+    // Lossless FLAC, and the WAV ffmpeg writes to a pipe read from standard input: the same samples,
+    // so the same animation.
+    let flac = render(
+        audio("speech.flac").to_str().unwrap(),
+        &dir.join("flac.json"),
+        None,
+    );
+    assert_eq!(flac.frames(), wav.frames());
+    let piped = render("-", &dir.join("pipe.json"), Some("speech-ffmpeg-pipe.wav"));
+    assert_eq!(piped.frames(), wav.frames());
+    // Lossy codecs: the same length give or take their frame padding.
+    for name in ["speech.mp3", "speech.ogg"] {
+        let rec = render(
+            audio(name).to_str().unwrap(),
+            &dir.join(format!("{name}.json")),
+            None,
+        );
+        assert!(
+            rec.frames().len().abs_diff(45) <= 5,
+            "{name}: {} frames",
+            rec.frames().len()
+        );
+    }
 }

@@ -24,7 +24,7 @@ fn live_jack_input_streams_frames_over_osc() {
     let dir = bundle.parent().unwrap().to_path_buf();
 
     // The speech, at the server's rate, played once into facecast's input.
-    let clip = facecast_engine::audio::read_wav(&wav).unwrap();
+    let clip = facecast_engine::audio::read_audio(&wav).unwrap();
     let mono = facecast_engine::audio::to_mono(&clip, Default::default()).unwrap();
     let speech =
         Arc::new(facecast_engine::audio::resample_offline(&mono, clip.sample_rate, rate).unwrap());

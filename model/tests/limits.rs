@@ -480,28 +480,29 @@ fn wav(path: &Path, rate: u32, channels: u16, frames: usize) {
 
 #[test]
 fn wav_sample_rates_and_channel_counts_are_bounded() {
-    use facecast_engine::audio::read_wav;
+    use facecast_engine::audio::read_audio;
     let d = dir("wav");
     let p = d.join("a.wav");
     // 80 kB declaring 1 Hz: 40 000 s of audio after resampling to 16 kHz.
     wav(&p, 1, 1, 40_000);
-    let e = read_wav(&p).unwrap_err().to_string();
+    let e = read_audio(&p).unwrap_err().to_string();
     check(
         &e,
-        "WAV header declares a sample rate of 1 Hz, outside the accepted 4000..=768000 Hz",
+        "the WAV header declares a sample rate of 1 Hz, outside the accepted 4000..=768000 Hz",
     );
     wav(&p, 3_999, 1, 100);
-    check(&read_wav(&p).unwrap_err().to_string(), "3999 Hz");
+    check(&read_audio(&p).unwrap_err().to_string(), "3999 Hz");
     wav(&p, 1_000_000, 1, 100);
-    check(&read_wav(&p).unwrap_err().to_string(), "1000000 Hz");
-    wav(&p, 16_000, 100, 10);
-    check(
-        &read_wav(&p).unwrap_err().to_string(),
-        "WAV header declares 100 channels, outside the accepted 1..=64",
-    );
-    for (rate, channels) in [(4_000, 1), (768_000, 2), (16_000, 64)] {
+    check(&read_audio(&p).unwrap_err().to_string(), "1000000 Hz");
+    for channels in [27, 100] {
+        wav(&p, 16_000, channels, 10);
+        let e = read_audio(&p).unwrap_err().to_string();
+        check(&e, "cannot read the file's header");
+        check(&e, "channel count");
+    }
+    for (rate, channels) in [(4_000, 1), (768_000, 2), (16_000, 26)] {
         wav(&p, rate, channels, 10);
-        let c = read_wav(&p).unwrap();
+        let c = read_audio(&p).unwrap();
         assert_eq!((c.sample_rate, c.channels), (rate, channels as usize));
     }
     std::fs::remove_dir_all(&d).unwrap();

@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use facecast_engine::audio::read_wav;
+use facecast_engine::audio::read_audio;
 use facecast_protocol::clock::{FPS, SAMPLE_RATE};
 use facecast_protocol::dataset::{
     Manifest, PhonemeFile, MANIFEST_FILE, MANIFEST_FORMAT, MANIFEST_VERSION, PHONEMES_FORMAT,
@@ -102,7 +102,7 @@ impl Dataset {
     /// Reads a clip's audio and motion and checks they agree with the manifest and each other.
     pub fn load(&self, clip: &ClipEntry) -> Result<ClipData> {
         let wav_path = self.root.join(&clip.audio);
-        let wav = read_wav(&wav_path)?;
+        let wav = read_audio(&wav_path)?;
         if wav.sample_rate != SAMPLE_RATE {
             return Err(file_err(
                 &wav_path,

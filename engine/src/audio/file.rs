@@ -1,6 +1,15 @@
-//! WAV files (PCM 8/16/24/32-bit integer and 32-bit float) through hound.
+//! Audio files: WAV (PCM 8–32-bit integer, 32/64-bit float, A-law, µ-law; also the WAV that ffmpeg
+//! and sox write to a pipe, whose sizes are unknown), FLAC, MP3 and Ogg Vorbis, all through
+//! symphonia; `-` reads the same formats from standard input.
 
+use std::io::Read;
 use std::path::Path;
+
+use symphonia::core::codecs::audio::AudioDecoderOptions;
+use symphonia::core::formats::probe::Hint;
+use symphonia::core::formats::{FormatOptions, TrackType};
+use symphonia::core::io::{MediaSource, MediaSourceStream, ReadOnlySource};
+use symphonia::core::meta::MetadataOptions;
 
 use crate::{Error, Result};
 
@@ -27,13 +36,19 @@ impl AudioClip {
     }
 }
 
-/// Sample rates a WAV header may declare: 4 kHz (telephone-band speech and below that nothing a
+/// The formats [`read_audio`] reads, as its errors name them.
+pub const AUDIO_FORMATS: &str = "WAV, FLAC, MP3 and Ogg Vorbis";
+
+/// The path [`read_audio`] takes for standard input (`ffmpeg -i talk.m4a -f wav - | facecast render -`).
+pub const STDIN_PATH: &str = "-";
+
+/// Sample rates a header may declare: 4 kHz (telephone-band speech and below that nothing a
 /// voice model can hear) to 768 kHz (the highest rate audio interfaces offer). A header outside
 /// it is damaged or hostile: 1 Hz made an 80 kB file 5 GB after resampling to 16 kHz.
-pub const WAV_SAMPLE_RATES: std::ops::RangeInclusive<u32> = 4_000..=768_000;
-/// Channel counts a WAV header may declare (speech is mono or stereo; multichannel recordings of
-/// up to 64 channels are mixed or one is chosen).
-pub const WAV_CHANNELS: std::ops::RangeInclusive<u16> = 1..=64;
+pub const SAMPLE_RATES: std::ops::RangeInclusive<u32> = 4_000..=768_000;
+/// Channel counts a header may declare (speech is mono or stereo; multichannel recordings are
+/// mixed or one is chosen). 26 is the most speaker positions symphonia's WAV reader knows.
+pub const CHANNELS: std::ops::RangeInclusive<usize> = 1..=26;
 
 fn file_err(path: &Path, message: impl Into<String>) -> Error {
     Error::File {
@@ -42,55 +57,163 @@ fn file_err(path: &Path, message: impl Into<String>) -> Error {
     }
 }
 
-/// Reads a WAV file. Non-finite float samples are an error naming their position, since a file with
-/// NaN in it is damaged and silently zeroing it would hide that.
-pub fn read_wav(path: &Path) -> Result<AudioClip> {
-    let reader = hound::WavReader::open(path)
-        .map_err(|e| file_err(path, format!("not a readable WAV file: {e}")))?;
-    let spec = reader.spec();
-    if !WAV_CHANNELS.contains(&spec.channels) {
-        return Err(file_err(
-            path,
-            format!(
-                "WAV header declares {} channels, outside the accepted {}..={}",
-                spec.channels,
-                WAV_CHANNELS.start(),
-                WAV_CHANNELS.end()
-            ),
-        ));
+/// Reads an audio file ([`AUDIO_FORMATS`]), or standard input when `path` is [`STDIN_PATH`].
+///
+/// Damaged input is an error naming the file and where it went wrong, never silently repaired:
+/// a header outside [`SAMPLE_RATES`]/[`CHANNELS`], a packet that does not decode, a stream whose
+/// rate or channel count changes, non-finite samples (a file with NaN in it is damaged, and
+/// zeroing it would hide that), or no audio at all. A file is read to its end, whatever size its
+/// header declares: a WAV written to a pipe cannot know its own.
+pub fn read_audio(path: &Path) -> Result<AudioClip> {
+    if path.as_os_str() == STDIN_PATH {
+        return decode(
+            Box::new(ReadOnlySource::new(std::io::stdin())),
+            &Hint::new(),
+            Path::new("standard input"),
+        );
     }
-    if !WAV_SAMPLE_RATES.contains(&spec.sample_rate) {
-        return Err(file_err(
-            path,
-            format!(
-                "WAV header declares a sample rate of {} Hz, outside the accepted {}..={} Hz",
-                spec.sample_rate,
-                WAV_SAMPLE_RATES.start(),
-                WAV_SAMPLE_RATES.end()
-            ),
-        ));
+    let file = std::fs::File::open(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut hint = Hint::new();
+    if let Some(ext) = path.extension().and_then(|e| e.to_str()) {
+        hint.with_extension(ext);
     }
-    let channels = spec.channels as usize;
-    let samples: Vec<f32> = match (spec.sample_format, spec.bits_per_sample) {
-        (hound::SampleFormat::Float, 32) => reader
-            .into_samples::<f32>()
-            .collect::<std::result::Result<_, _>>()
-            .map_err(|e| file_err(path, format!("reading samples: {e}")))?,
-        (hound::SampleFormat::Int, bits @ 1..=32) => {
-            let scale = 1.0 / (1u64 << (bits - 1)) as f32;
-            reader
-                .into_samples::<i32>()
-                .map(|s| s.map(|v| v as f32 * scale))
-                .collect::<std::result::Result<_, _>>()
-                .map_err(|e| file_err(path, format!("reading samples: {e}")))?
-        }
-        (format, bits) => {
-            return Err(file_err(
+    decode(Box::new(file), &hint, path)
+}
+
+/// Decodes audio from any reader (a pipe, bytes in memory); `origin` names it in errors.
+pub fn read_audio_from(
+    reader: impl Read + Send + Sync + 'static,
+    origin: &Path,
+) -> Result<AudioClip> {
+    decode(Box::new(ReadOnlySource::new(reader)), &Hint::new(), origin)
+}
+
+fn decode(source: Box<dyn MediaSource>, hint: &Hint, path: &Path) -> Result<AudioClip> {
+    let mss = MediaSourceStream::new(source, Default::default());
+    let mut format = symphonia::default::get_probe()
+        .probe(
+            hint,
+            mss,
+            FormatOptions::default(),
+            MetadataOptions::default(),
+        )
+        .map_err(|e| match e {
+            // No reader recognised the first bytes.
+            symphonia::core::errors::Error::Unsupported(_) => file_err(
                 path,
-                format!("unsupported WAV sample format {format:?} with {bits} bits"),
-            ))
-        }
+                format!("not an audio file facecast reads ({AUDIO_FORMATS}): {e}"),
+            ),
+            // A reader recognised its format and then refused the header.
+            e => file_err(path, format!("cannot read the file's header: {e}")),
+        })?;
+    let kind = format_name(format.format_info().short_name);
+    let track = format
+        .default_track(TrackType::Audio)
+        .ok_or_else(|| file_err(path, format!("the {kind} file holds no audio track")))?;
+    let track_id = track.id;
+    let params = track
+        .codec_params
+        .as_ref()
+        .and_then(|p| p.audio())
+        .ok_or_else(|| file_err(path, format!("the {kind} file's track is not audio")))?
+        .clone();
+    // The header's sizes are checked before anything is decoded or allocated from them.
+    if let Some(rate) = params.sample_rate {
+        check_rate(path, kind, rate)?;
+    }
+    if let Some(channels) = &params.channels {
+        check_channels(path, kind, channels.count())?;
+    }
+    let mut decoder = symphonia::default::get_codecs()
+        .make_audio_decoder(
+            &params,
+            // FLAC carries an MD5 of its audio: its demuxer skips a damaged frame, the check sees it.
+            &AudioDecoderOptions::default().verify(true),
+        )
+        .map_err(|e| file_err(path, format!("cannot decode the {kind} file's audio: {e}")))?;
+
+    let mut samples: Vec<f32> = Vec::new();
+    let mut packet_samples: Vec<f32> = Vec::new();
+    let mut spec: Option<(u32, usize)> = None;
+    let at = |samples: &Vec<f32>, spec: Option<(u32, usize)>| match spec {
+        Some((rate, channels)) => (samples.len() / channels) as f64 / rate as f64,
+        None => 0.0,
     };
+    loop {
+        let packet = match format.next_packet() {
+            Ok(Some(packet)) => packet,
+            Ok(None) => break,
+            // A WAV written to a pipe declares no size (0xFFFFFFFF) or one past its end
+            // (sox: 0x7FFFF000), so the data ends where the file does.
+            Err(symphonia::core::errors::Error::IoError(e))
+                if e.kind() == std::io::ErrorKind::UnexpectedEof =>
+            {
+                break
+            }
+            Err(e) => {
+                return Err(file_err(
+                    path,
+                    format!(
+                        "reading the {kind} file at {:.3} s: {e}",
+                        at(&samples, spec)
+                    ),
+                ))
+            }
+        };
+        if packet.track_id != track_id {
+            continue;
+        }
+        let buffer = decoder.decode(&packet).map_err(|e| {
+            file_err(
+                path,
+                format!("damaged {kind} audio at {:.3} s: {e}", at(&samples, spec)),
+            )
+        })?;
+        let this = (buffer.spec().rate(), buffer.spec().channels().count());
+        match spec {
+            None => {
+                check_rate(path, kind, this.0)?;
+                check_channels(path, kind, this.1)?;
+                spec = Some(this);
+            }
+            Some(first) if first != this => {
+                return Err(file_err(
+                    path,
+                    format!(
+                        "the {kind} stream changes from {} Hz × {} channels to {} Hz × {} \
+                         channels at {:.3} s",
+                        first.0,
+                        first.1,
+                        this.0,
+                        this.1,
+                        at(&samples, spec)
+                    ),
+                ))
+            }
+            Some(_) => {}
+        }
+        buffer.copy_to_vec_interleaved(&mut packet_samples);
+        samples.extend_from_slice(&packet_samples);
+    }
+    let Some((sample_rate, channels)) = spec else {
+        return Err(file_err(
+            path,
+            format!("the {kind} file holds no audio samples"),
+        ));
+    };
+    if decoder.finalize().verify_ok == Some(false) {
+        return Err(file_err(
+            path,
+            format!(
+                "the {kind} file is damaged: the checksum in its header does not match the {:.3} s \
+                 of audio that could be decoded",
+                (samples.len() / channels) as f64 / sample_rate as f64
+            ),
+        ));
+    }
     if let Some(i) = samples.iter().position(|s| !s.is_finite()) {
         return Err(file_err(
             path,
@@ -98,19 +221,55 @@ pub fn read_wav(path: &Path) -> Result<AudioClip> {
                 "sample {} of channel {} (at {:.3} s) is {}",
                 i / channels,
                 i % channels,
-                (i / channels) as f64 / spec.sample_rate as f64,
+                (i / channels) as f64 / sample_rate as f64,
                 samples[i]
             ),
         ));
     }
-    if !samples.len().is_multiple_of(channels) {
-        return Err(file_err(path, "the file ends in the middle of a frame"));
-    }
     Ok(AudioClip {
-        sample_rate: spec.sample_rate,
+        sample_rate,
         channels,
         samples,
     })
+}
+
+/// The name users know a container by (symphonia's short names are lower case, WAV's is "wave").
+fn format_name(short_name: &'static str) -> &'static str {
+    match short_name {
+        "wave" => "WAV",
+        "flac" => "FLAC",
+        "mp3" => "MP3",
+        "ogg" => "Ogg",
+        other => other,
+    }
+}
+
+fn check_rate(path: &Path, kind: &str, rate: u32) -> Result<()> {
+    if SAMPLE_RATES.contains(&rate) {
+        return Ok(());
+    }
+    Err(file_err(
+        path,
+        format!(
+            "the {kind} header declares a sample rate of {rate} Hz, outside the accepted {}..={} Hz",
+            SAMPLE_RATES.start(),
+            SAMPLE_RATES.end()
+        ),
+    ))
+}
+
+fn check_channels(path: &Path, kind: &str, channels: usize) -> Result<()> {
+    if CHANNELS.contains(&channels) {
+        return Ok(());
+    }
+    Err(file_err(
+        path,
+        format!(
+            "the {kind} header declares {channels} channels, outside the accepted {}..={}",
+            CHANNELS.start(),
+            CHANNELS.end()
+        ),
+    ))
 }
 
 /// Writes mono f32 samples as a 32-bit float WAV file.
@@ -151,7 +310,7 @@ mod tests {
             w.write_sample(v).unwrap();
         }
         w.finalize().unwrap();
-        let clip = read_wav(&path).unwrap();
+        let clip = read_audio(&path).unwrap();
         assert_eq!(clip.channels, 2);
         assert_eq!(clip.frames(), 2);
         assert_eq!(clip.samples[0], -1.0);
@@ -165,7 +324,7 @@ mod tests {
         let path = tmp("f32.wav");
         let samples: Vec<f32> = (0..1000).map(|i| (i as f32 * 0.01).sin() * 0.9).collect();
         write_wav_mono(&path, &samples, 16_000).unwrap();
-        let clip = read_wav(&path).unwrap();
+        let clip = read_audio(&path).unwrap();
         assert_eq!(clip.samples, samples);
         assert_eq!(clip.sample_rate, 16_000);
         std::fs::remove_file(path).ok();
@@ -175,7 +334,7 @@ mod tests {
     fn nan_sample_is_named() {
         let path = tmp("nan.wav");
         write_wav_mono(&path, &[0.0, 0.1, f32::NAN, 0.0], 16_000).unwrap();
-        let err = read_wav(&path).unwrap_err().to_string();
+        let err = read_audio(&path).unwrap_err().to_string();
         assert!(err.contains("sample 2 of channel 0"), "{err}");
         assert!(err.contains("NaN"), "{err}");
         std::fs::remove_file(path).ok();
@@ -185,9 +344,9 @@ mod tests {
     fn garbage_and_missing_files_are_errors() {
         let path = tmp("garbage.wav");
         std::fs::write(&path, b"RIFF\x10\0\0\0WAVEnope").unwrap();
-        let err = read_wav(&path).unwrap_err().to_string();
-        assert!(err.contains("not a readable WAV file"), "{err}");
+        let err = read_audio(&path).unwrap_err().to_string();
+        assert!(err.contains("not an audio file facecast reads"), "{err}");
         std::fs::remove_file(&path).ok();
-        assert!(read_wav(Path::new("/nonexistent/x.wav")).is_err());
+        assert!(read_audio(Path::new("/nonexistent/x.wav")).is_err());
     }
 }

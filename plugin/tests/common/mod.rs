@@ -66,7 +66,7 @@ pub fn vst3_library() -> PathBuf {
 
 /// The first `seconds` of `assets/speech/hello.wav` (16 kHz mono) at `rate`.
 pub fn speech(rate: u32, seconds: f64) -> Vec<f32> {
-    let clip = facecast_engine::audio::read_wav(&root().join("assets/speech/hello.wav"))
+    let clip = facecast_engine::audio::read_audio(&root().join("assets/speech/hello.wav"))
         .expect("read hello.wav");
     let mono =
         facecast_engine::audio::to_mono(&clip, facecast_engine::audio::ChannelSelect::Downmix)
