@@ -6,6 +6,7 @@
 //! allocates, locks, logs or waits: when the ring is full it drops samples and counts them.
 
 mod delay;
+mod log;
 pub mod model;
 pub mod params;
 pub mod shared;
@@ -181,7 +182,7 @@ impl Plugin for Facecast {
         self.retire_worker();
         let sr = config.sample_rate;
         if !(sr.is_finite() && sr >= 1.0) {
-            nice_error!("facecast: cannot run at a sample rate of {sr}");
+            log::error(&format!("facecast: cannot run at a sample rate of {sr}"));
             return false;
         }
         let channels = layout.main_output_channels.map_or(0, |c| c.get() as usize);
@@ -214,7 +215,7 @@ impl Plugin for Facecast {
             Ok(w) => self.worker = Some(w),
             Err(e) => {
                 // Still a working pass-through: the error is there for the user to see.
-                nice_error!("facecast: cannot start the engine thread: {e}");
+                log::error(&format!("facecast: cannot start the engine thread: {e}"));
                 self.params
                     .set_error(&format!("cannot start the engine thread: {e}"));
             }

@@ -1,14 +1,16 @@
 //! Finding and loading the model on the engine thread: the user's bundle, or the default model
 //! built into the plugin (a bundled plugin is copied away from the source tree, so the default
-//! model travels inside it and is unpacked to the temp folder on first use).
+//! model travels inside it and is unpacked to the user's cache folder on first use).
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
+use facecast_engine::sink::AtomicFile;
 use facecast_engine::Preset;
 use facecast_model::diffusion::Sampling;
 use facecast_model::synth::streaming::{FeatureOptions, StreamingSynth};
 use facecast_model::synth::{Bundle, Holistic, SynthOptions};
-use nice_plug::prelude::nice_warn;
 
 macro_rules! default_file {
     ($p:literal) => {
@@ -50,11 +52,11 @@ pub struct ModelSettings {
 }
 
 impl ModelSettings {
-    /// `steps` 0 means the preset's count.
+    /// `steps` below 2 (the parameter's [`crate::params::PRESET_STEPS`]) means the preset's count.
     pub fn new(path: String, preset: Preset, steps: i32, guidance: f32, seed: i32) -> Self {
         Self {
             path,
-            steps: if steps > 0 {
+            steps: if steps >= 2 {
                 steps as usize
             } else {
                 preset.steps()
@@ -67,34 +69,55 @@ impl ModelSettings {
 }
 
 /// FNV-1a over the default model's files: names the unpacked copy, so a plugin with other
-/// weights never reads a stale one.
+/// weights never reads another version's.
 fn fingerprint() -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    for (name, bytes) in DEFAULT_MODEL {
-        for b in name.bytes().chain(bytes.iter().copied()) {
-            h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
+    static HASH: OnceLock<u64> = OnceLock::new();
+    *HASH.get_or_init(|| {
+        let mut h = 0xcbf2_9ce4_8422_2325u64;
+        for (name, bytes) in DEFAULT_MODEL {
+            for b in name.bytes().chain(bytes.iter().copied()) {
+                h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
+            }
         }
-    }
-    h
+        h
+    })
 }
 
-/// Unpacks the built-in model (once per version; a copy from another instance is reused) and
-/// returns its `holistic.json`.
+/// Where the built-in model is unpacked: the user's cache folder (`$XDG_CACHE_HOME` or
+/// `~/.cache` on Linux, `~/Library/Caches` on macOS, `%LOCALAPPDATA%` on Windows), one folder per
+/// model version; no other user's copy is ever read.
+pub fn default_model_dir() -> Result<PathBuf, String> {
+    let cache = dirs::cache_dir().ok_or(
+        "no cache folder for this user (set XDG_CACHE_HOME or HOME) to unpack the built-in model to",
+    )?;
+    Ok(cache
+        .join("facecast")
+        .join(format!("default-model-{:016x}", fingerprint())))
+}
+
+/// Unpacks the built-in model (once per version) and returns its `holistic.json`. Every file
+/// already there is compared with the built-in bytes, and rewritten when it differs (a partial
+/// or altered copy is never loaded); each is written to a temporary file and renamed, so two
+/// instances unpacking at once never read half a file.
 pub fn default_model_path() -> Result<PathBuf, String> {
-    let dir = std::env::temp_dir().join(format!("facecast-default-model-{:016x}", fingerprint()));
+    unpack_default_model(&default_model_dir()?)
+}
+
+fn unpack_default_model(dir: &Path) -> Result<PathBuf, String> {
     for (name, bytes) in DEFAULT_MODEL {
         let path = dir.join(name);
-        if std::fs::metadata(&path).is_ok_and(|m| m.len() == bytes.len() as u64) {
+        if std::fs::read(&path).is_ok_and(|b| b == *bytes) {
             continue;
         }
-        let parent = path.parent().unwrap_or(&dir);
+        let parent = path.parent().unwrap_or(dir);
         std::fs::create_dir_all(parent)
             .map_err(|e| format!("cannot create {}: {e}", parent.display()))?;
-        // Write aside and rename, so that two instances unpacking at once never read half a file.
-        let tmp = path.with_extension(format!("part-{}", std::process::id()));
-        std::fs::write(&tmp, bytes).map_err(|e| format!("cannot write {}: {e}", tmp.display()))?;
-        std::fs::rename(&tmp, &path)
-            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        let write = || -> std::io::Result<()> {
+            let mut f = AtomicFile::create(&path)?;
+            f.write_all(bytes)?;
+            f.commit()
+        };
+        write().map_err(|e| format!("cannot write {}: {e}", path.display()))?;
     }
     Ok(dir.join("holistic.json"))
 }
@@ -120,8 +143,8 @@ fn load_from(path: &Path, s: &ModelSettings) -> facecast_model::Result<Streaming
     };
     let mut synth = Holistic::load(path, opts)?;
     if s.bf16 && !synth.use_bf16() {
-        nice_warn!(
-            "facecast: bf16 needs AMX-BF16, which this CPU or OS does not offer; running f32"
+        crate::log::warn(
+            "facecast: bf16 needs AMX-BF16, which this CPU or OS does not offer; running f32",
         );
     }
     StreamingSynth::new(synth, FeatureOptions::default())
@@ -138,9 +161,45 @@ mod tests {
         assert_eq!(default_model_path().unwrap(), p);
         let s = ModelSettings::new(String::new(), Preset::LowLatency, 0, 1.0, 3);
         assert_eq!(s.steps, 5);
+        // The parameter's lowest value, and 0 from projects saved before it was 1, mean the preset.
+        for preset_steps in [0, 1] {
+            let p = ModelSettings::new(String::new(), Preset::Quality, preset_steps, 1.0, 3);
+            assert_eq!(p.steps, Preset::Quality.steps());
+        }
         let m = load(&s).unwrap();
         use facecast_engine::WindowModel;
         assert!(!m.layout().is_empty());
+    }
+
+    #[test]
+    fn an_altered_or_partial_copy_is_rewritten_before_it_is_read() {
+        let dir = std::env::temp_dir().join(format!("facecast-unpack-{}", std::process::id()));
+        let p = unpack_default_model(&dir).unwrap();
+        let weights = dir.join("face/model.safetensors");
+        let good = std::fs::read(&weights).unwrap();
+        // Same size, other bytes (what a size check let through), then a truncated copy.
+        let mut bad = good.clone();
+        bad[good.len() / 2] ^= 0xff;
+        std::fs::write(&weights, &bad).unwrap();
+        assert_eq!(unpack_default_model(&dir).unwrap(), p);
+        assert!(std::fs::read(&weights).unwrap() == good);
+        std::fs::write(&weights, &good[..100]).unwrap();
+        unpack_default_model(&dir).unwrap();
+        assert!(std::fs::read(&weights).unwrap() == good);
+        // No temporary file is left beside the model.
+        let names: Vec<String> = std::fs::read_dir(dir.join("face"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(names.len(), 4, "{names:?}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_cache_is_the_users() {
+        let d = default_model_dir().unwrap();
+        assert!(d.starts_with(dirs::cache_dir().unwrap()), "{}", d.display());
+        assert!(!d.starts_with(std::env::temp_dir()), "{}", d.display());
     }
 
     #[test]

@@ -6,6 +6,9 @@ use facecast_engine::Preset;
 use facecast_protocol::osc::Profile;
 use nice_plug::prelude::*;
 
+/// The "Diffusion steps" value that means the preset's count.
+pub const PRESET_STEPS: i32 = 1;
+
 /// OSC dialect, as the host shows it.
 #[derive(Enum, Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ProfileChoice {
@@ -104,7 +107,7 @@ pub struct FacecastParams {
     pub profile: EnumParam<ProfileChoice>,
     #[id = "preset"]
     pub preset: EnumParam<PresetChoice>,
-    /// Diffusion steps; 0 = the preset's count.
+    /// Diffusion steps, 2–100; [`PRESET_STEPS`] = the preset's count.
     #[id = "steps"]
     pub steps: IntParam,
     #[id = "guidance"]
@@ -153,19 +156,28 @@ impl FacecastParams {
                 .non_automatable(),
             profile: EnumParam::new("Profile", ProfileChoice::Arkit).non_automatable(),
             preset: EnumParam::new("Preset", PresetChoice::Balanced).non_automatable(),
-            steps: IntParam::new("Diffusion steps", 0, IntRange::Linear { min: 0, max: 100 })
-                .with_value_to_string(Arc::new(|v| {
-                    if v == 0 {
-                        "preset".to_string()
-                    } else {
-                        v.to_string()
-                    }
-                }))
-                .with_string_to_value(Arc::new(|s| match s.trim() {
-                    "preset" => Some(0),
-                    t => t.parse().ok(),
-                }))
-                .non_automatable(),
+            // 1 means the preset's count: one step is not a diffusion (the model needs at least
+            // 2), and projects saved when 0 meant the preset clamp to 1, the same setting.
+            steps: IntParam::new(
+                "Diffusion steps",
+                PRESET_STEPS,
+                IntRange::Linear {
+                    min: PRESET_STEPS,
+                    max: 100,
+                },
+            )
+            .with_value_to_string(Arc::new(|v| {
+                if v <= PRESET_STEPS {
+                    "preset".to_string()
+                } else {
+                    v.to_string()
+                }
+            }))
+            .with_string_to_value(Arc::new(|s| match s.trim() {
+                "preset" => Some(PRESET_STEPS),
+                t => t.parse().ok(),
+            }))
+            .non_automatable(),
             guidance: FloatParam::new(
                 "Guidance scale",
                 1.0,

@@ -17,8 +17,8 @@ use facecast_engine::source::host::{Control, HostLink, HostSetup, HostSource};
 use facecast_engine::{Error, Preset, Scheduler, WindowModel, WindowPlan};
 use facecast_model::synth::streaming::StreamingSynth;
 use facecast_protocol::osc::{OscConfig, Profile, ProfileOptions};
-use nice_plug::prelude::*;
 
+use crate::log;
 use crate::model::{self, ModelSettings};
 use crate::params::FacecastParams;
 use crate::shared::{EngineState, Shared};
@@ -84,7 +84,7 @@ impl HostLink for Shared {
     }
 
     fn warn(&self, message: &str) {
-        nice_warn!("{message}");
+        log::warn(message);
     }
 
     fn skipped(&self, samples: u64) {
@@ -108,26 +108,26 @@ fn engine(
     let mut runner = Runner::<StreamingSynth>::new(None, opts);
     let mut control = PluginControl::new(params, shared.clone());
     if let Err(e) = run::run(&mut runner, &mut source, abort, &mut control) {
-        nice_error!("facecast: engine: {e}");
+        log::error(&format!("facecast: engine: {e}"));
     }
     control.count(&runner);
     // Everything queued was handled (or we were told to stop): send what is still waiting.
     let (_, parts) = runner.finish(&source);
     if let Some(e) = parts.error {
-        nice_error!("facecast: {e}");
+        log::error(&format!("facecast: {e}"));
     }
     if let Some(o) = parts.osc {
         match o.finish() {
-            Ok(r) if r.frames_dropped > 0 || r.send_errors > 0 => nice_warn!(
+            Ok(r) if r.frames_dropped > 0 || r.send_errors > 0 => log::warn(&format!(
                 "facecast: OSC: {} frames dropped, {} send errors{}",
                 r.frames_dropped,
                 r.send_errors,
                 r.last_send_error
                     .map(|e| format!(" (last: {e})"))
                     .unwrap_or_default()
-            ),
+            )),
             Ok(_) => {}
-            Err(e) => nice_error!("facecast: OSC: {e}"),
+            Err(e) => log::error(&format!("facecast: OSC: {e}")),
         }
     }
     shared.set_state(EngineState::Idle);
@@ -221,7 +221,7 @@ impl PluginControl {
             .fetch_add(frames - self.frames_seen, Ordering::Relaxed);
         self.frames_seen = frames;
         for a in &runner.adaptations()[self.adaptations_seen..] {
-            nice_warn!("facecast: the engine fell behind: {}", a.action);
+            log::warn(&format!("facecast: the engine fell behind: {}", a.action));
         }
         self.adaptations_seen = runner.adaptations().len();
     }
@@ -250,7 +250,7 @@ impl PluginControl {
                 let plan = WindowPlan::from_preset(preset, m.frame_multiple());
                 match plan.and_then(|plan| Scheduler::new(m, plan)) {
                     Ok(s) => {
-                        nice_log!("facecast: model loaded ({} steps)", wanted.steps);
+                        log::info(&format!("facecast: model loaded ({} steps)", wanted.steps));
                         self.model_error.clear();
                         let hop = s.plan().hop;
                         // The reported latency follows the preset's hop: never lengthen it.
@@ -265,7 +265,7 @@ impl PluginControl {
                 }
             }
             Err(e) => {
-                nice_error!("facecast: {e}");
+                log::error(&format!("facecast: {e}"));
                 self.model_error = e;
             }
         }
@@ -331,7 +331,7 @@ impl PluginControl {
                 self.osc_error.clear();
             }
             Err(e) => {
-                nice_error!("facecast: {e}");
+                log::error(&format!("facecast: {e}"));
                 self.osc_error = e.to_string();
             }
         }
@@ -354,7 +354,7 @@ impl PluginControl {
         match rig.config().and_then(|cfg| runner.set_rig(cfg)) {
             Ok(()) => self.rig_error.clear(),
             Err(e) => {
-                nice_error!("facecast: rig: {e}");
+                log::error(&format!("facecast: rig: {e}"));
                 self.rig_error = format!("rig: {e}");
                 let _ = runner.set_rig(RigConfig::default());
             }
@@ -391,7 +391,7 @@ impl Controller<StreamingSynth, HostSource> for PluginControl {
 
     fn failed(&mut self, _runner: &mut Runner<StreamingSynth>, error: Error) -> Result<(), Error> {
         // Audio still passes through; the user sees the error, and the next segment tries again.
-        nice_error!("facecast: engine: {error}");
+        log::error(&format!("facecast: engine: {error}"));
         self.model_error = error.to_string();
         self.publish_error();
         Ok(())

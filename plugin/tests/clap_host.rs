@@ -71,6 +71,10 @@ fn clap_descriptor_ports_params_latency_and_state() {
             "Smoothing"
         ]
     );
+    // Every value of the steps range loads: "preset", then 2 (the fewest a diffusion takes) to
+    // 100. nice-plug shows CLAP hosts the step index, 0 ("preset") to 99 (100 steps).
+    let (_, min, max) = p.params["Diffusion steps"];
+    assert_eq!((min, max), (0.0, 99.0));
 
     // The latency is the preset's motion latency at the activation's rate.
     for (norm, preset) in [
@@ -103,7 +107,7 @@ fn clap_descriptor_ports_params_latency_and_state() {
         ("Guidance scale", 0.35),
         ("Head motion", 0.0),
         ("Expressiveness", 0.75),
-        ("Diffusion steps", 0.07),
+        ("Diffusion steps", 6.0 / 99.0), // 1 (the preset's) to 100
     ]);
     with_text(&mut p, "ada", "/models/ada/holistic.json");
     let saved = p.save();
@@ -263,6 +267,31 @@ fn clap_offline_bounce_sends_every_frame_in_order() {
             f.frame.index()
         );
     }
+}
+
+/// A 60 s bounce from a host that never said it renders offline (the mode a wrapper may keep from
+/// an earlier activation): `process` comes back to back, far faster than real time, and every
+/// frame 0..N−1 still arrives once, in order, none skipped to catch up.
+#[test]
+fn clap_long_bounce_in_real_time_mode_sends_every_frame() {
+    let entry = entry();
+    let rate = 48_000u32;
+    let rx = Receiver::start(Profile::Arkit, "long");
+    let mut p = Plugin::new(&entry);
+    with_text(&mut p, "long", "");
+    p.set(&[("OSC port", port_norm(rx.port)), ("Preset", 0.5)]);
+    let speech = long_speech(rate, 60.0);
+    let input = stereo(&speech);
+    run(&mut p, rate, 1024, &input, &|at| Some(at as i64));
+    let want = frames_for(speech.len(), rate) as usize;
+    let frames = rx.wait_for(want, Duration::from_secs(120));
+    assert_eq!(
+        frames.len(),
+        want,
+        "frames; receiver errors {:?}",
+        rx.errors()
+    );
+    assert_consecutive(&frames, 0, "long bounce");
 }
 
 /// Stop and play: the frames for the audio heard before the stop all go out; with "send only

@@ -405,3 +405,31 @@ fn vst3_speech_stereo_realtime_and_mono_offline() {
         assert!(rx.errors().is_empty(), "{what}: {:?}", rx.errors());
     }
 }
+
+/// A 60 s export as Ardour runs one: the processing was set up in real time and every `process`
+/// call says offline (the wrapper keeps the set-up's mode): calls come back to back and every
+/// frame 0..N−1 arrives once, in order.
+#[test]
+fn vst3_long_export_with_offline_only_in_process_sends_every_frame() {
+    let m = module();
+    let rate = 48_000u32;
+    let rx = Receiver::start(Profile::Arkit, "vst3-long");
+    let p = Instance::new(&m);
+    p.with_text("vst3-long");
+    p.set("OSC port", (rx.port as f64 - 1.0) / 65534.0);
+    p.set("Preset", 0.5);
+    assert_eq!(p.set_channels(1), kResultOk);
+    let input = vec![long_speech(rate, 60.0)];
+    p.setup(rate, 1024, false);
+    p.process(rate, 1024, true, &input);
+    p.stop();
+    let want = frames_for(input[0].len(), rate) as usize;
+    let frames = rx.wait_for(want, Duration::from_secs(120));
+    assert_eq!(
+        frames.len(),
+        want,
+        "frames; receiver errors {:?}",
+        rx.errors()
+    );
+    assert_consecutive(&frames, 0, "long export");
+}

@@ -233,10 +233,61 @@ pub struct HostSource {
     playing: bool,
     host_pos_at_restart: Option<i64>,
     received: u64,
+    pace: Pace,
+    /// Whether the user was told that the host renders faster than real time.
+    told_rendering: bool,
 }
 
 /// Anchors kept behind the oldest frame still to come.
 const ANCHORS_KEPT: usize = 64;
+
+/// Audio delivered ahead of the wall clock (seconds) past which the host is rendering offline,
+/// whatever mode it set: a real-time host is never more than a block or two ahead. Hosts signal
+/// an export in each process call, and a plugin wrapper may keep the mode of an earlier one.
+pub const RENDER_LEAD_S: f64 = 1.0;
+/// The lead below which a host found rendering is taken to play in real time again.
+const REAL_TIME_LEAD_S: f64 = 0.25;
+
+/// How long (seconds of wall time) the lead remembers: an interface whose clock runs a little
+/// fast against the system's (1 % is far more than any drifts) adds at most 1 % of this.
+const LEAD_MEMORY_S: f64 = 10.0;
+
+/// How far the host's audio runs ahead of the wall clock, from the (position, wall time) pairs
+/// `process` stamps on restarts and anchors: the audio between two minus the wall time between
+/// them, summed with a memory of [`LEAD_MEMORY_S`] and never below zero (a stall banks no credit,
+/// a clock stepped back adds at most one anchor's audio).
+#[derive(Debug, Default)]
+struct Pace {
+    lead_s: f64,
+    last: Option<(u64, u64)>,
+    rendering: bool,
+}
+
+impl Pace {
+    fn anchor(&mut self, at: u64, wall_ns: u64, sample_rate: u32) {
+        // Whether this stretch came at least twice as fast as real time: a render that restarts
+        // (a jump resets the lead) stays a render.
+        let mut fast = false;
+        if let Some((p0, w0)) = self.last {
+            let audio_s = at.saturating_sub(p0) as f64 / sample_rate as f64;
+            let wall_s = wall_ns.saturating_sub(w0) as f64 * 1e-9;
+            let leak = (-wall_s / LEAD_MEMORY_S).exp();
+            self.lead_s = (self.lead_s * leak + audio_s - wall_s).max(0.0);
+            fast = audio_s > 2.0 * wall_s;
+        }
+        self.last = Some((at, wall_ns));
+        if self.lead_s > RENDER_LEAD_S {
+            self.rendering = true;
+        } else if self.lead_s < REAL_TIME_LEAD_S && !fast {
+            self.rendering = false;
+        }
+    }
+
+    fn restart(&mut self, at: u64, wall_ns: u64) {
+        self.lead_s = 0.0;
+        self.last = Some((at, wall_ns));
+    }
+}
 
 impl HostSource {
     /// Starts the ingest thread on the consumer ends of a [`HostRing`]. The stream ends when the
@@ -271,6 +322,8 @@ impl HostSource {
             playing: false,
             host_pos_at_restart: None,
             received: 0,
+            pace: Pace::default(),
+            told_rendering: false,
         })
     }
 
@@ -290,8 +343,21 @@ impl HostSource {
     }
 
     fn queue(&mut self, item: Item) {
-        if let Item::Audio(x, _) = &item {
-            self.backlog_samples += x.len() as u64;
+        match &item {
+            Item::Audio(x, _) => self.backlog_samples += x.len() as u64,
+            Item::Restart { at, wall_ns, .. } => self.pace.restart(*at, *wall_ns),
+            Item::Anchor { at, wall_ns } => {
+                self.pace
+                    .anchor(*at, *wall_ns, self.setup.sample_rate.max(1));
+                if self.pace.rendering && !self.told_rendering {
+                    self.told_rendering = true;
+                    self.link.warn(
+                        "facecast: the host delivers audio faster than real time: treated as an \
+                         offline render (no audio skipped, frames sent at once)",
+                    );
+                }
+            }
+            _ => {}
         }
         self.backlog.push_back(item);
     }
@@ -325,7 +391,7 @@ impl Source for HostSource {
                     self.fed_since_restart += x.len() as u64;
                     self.received += x.len() as u64;
                     out.extend_from_slice(&x);
-                    let arrival = (!self.setup.offline).then_some(Arrival {
+                    let arrival = self.real_time().then_some(Arrival {
                         through: self.fed_since_restart,
                         at,
                     });
@@ -374,7 +440,7 @@ impl Source for HostSource {
     }
 
     fn real_time(&self) -> bool {
-        !self.setup.offline
+        !self.setup.offline && !self.pace.rendering
     }
 
     fn backlog_s(&self) -> f64 {
@@ -577,5 +643,55 @@ fn ingest(
             return;
         }
         std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SR: u32 = 48_000;
+    /// Anchors every 0.25 s of audio, `speed` times faster than real time, from (`at`, `wall`).
+    fn anchors(p: &mut Pace, at: &mut u64, wall: &mut u64, speed: f64, n: usize) -> Vec<bool> {
+        (0..n)
+            .map(|_| {
+                *at += SR as u64 / 4;
+                *wall += (0.25e9 / speed) as u64;
+                p.anchor(*at, *wall, SR);
+                p.rendering
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_host_faster_than_real_time_is_rendering_and_a_real_time_one_never() {
+        let (mut at, mut wall) = (0u64, 1_000_000_000u64);
+        let mut p = Pace::default();
+        p.restart(at, wall);
+        // Real time, and a little fast or slow (a drifting sound card), for hours: never a render.
+        for (speed, n) in [(1.0, 400), (1.01, 400), (0.99, 400), (1.0001, 100_000)] {
+            assert!(!anchors(&mut p, &mut at, &mut wall, speed, n).contains(&true));
+        }
+        assert!(p.lead_s < 0.11, "{}", p.lead_s);
+        // A stall of 3 s, then the host goes on in real time: no credit was banked.
+        wall += 3_000_000_000;
+        assert!(!anchors(&mut p, &mut at, &mut wall, 1.0, 40).contains(&true));
+        // A clock stepped back by 10 s adds at most one anchor's audio.
+        wall -= 10_000_000_000;
+        assert!(!anchors(&mut p, &mut at, &mut wall, 1.0, 40).contains(&true));
+        // 100× real time: a render once the lead passes 1 s (after 1–1.25 s of audio; what is
+        // left of the stepped clock's 0.25 s may bring it one anchor forward).
+        let r = anchors(&mut p, &mut at, &mut wall, 100.0, 10);
+        assert!(matches!(r.iter().position(|&x| x), Some(3 | 4)), "{r:?}");
+        assert!(r[4..].iter().all(|&x| x), "{r:?}");
+        // A jump restarts the stream mid-render: still a render.
+        p.restart(at, wall);
+        assert!(anchors(&mut p, &mut at, &mut wall, 100.0, 10)
+            .iter()
+            .all(|&x| x));
+        // The render ends; after a pause the host plays in real time again.
+        wall += 30_000_000_000;
+        let r = anchors(&mut p, &mut at, &mut wall, 1.0, 4);
+        assert!(!r[0] && !r[3], "{r:?}");
     }
 }

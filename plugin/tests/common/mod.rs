@@ -75,6 +75,13 @@ pub fn speech(rate: u32, seconds: f64) -> Vec<f32> {
     facecast_engine::audio::resample_offline(&mono[..n], clip.sample_rate, rate).unwrap()
 }
 
+/// `assets/speech/hello.wav` repeated to `seconds` at `rate`: a long bounce.
+pub fn long_speech(rate: u32, seconds: f64) -> Vec<f32> {
+    let once = speech(rate, 60.0);
+    let n = (seconds * rate as f64) as usize;
+    once.iter().copied().cycle().take(n).collect()
+}
+
 /// Frames the engine owes for `samples` samples at `rate`: what the resampler gives at 16 kHz,
 /// covered frame by frame up to the last sample.
 pub fn frames_for(samples: usize, rate: u32) -> u64 {
