@@ -494,11 +494,13 @@ fn wav_sample_rates_and_channel_counts_are_bounded() {
     check(&read_audio(&p).unwrap_err().to_string(), "3999 Hz");
     wav(&p, 1_000_000, 1, 100);
     check(&read_audio(&p).unwrap_err().to_string(), "1000000 Hz");
-    for channels in [27, 100] {
+    for channels in [27, 100, 30_000] {
         wav(&p, 16_000, channels, 10);
         let e = read_audio(&p).unwrap_err().to_string();
-        check(&e, "cannot read the file's header");
-        check(&e, "channel count");
+        check(
+            &e,
+            &format!("the WAV header declares {channels} channels, outside the accepted 1..=26"),
+        );
     }
     for (rate, channels) in [(4_000, 1), (768_000, 2), (16_000, 26)] {
         wav(&p, rate, channels, 10);

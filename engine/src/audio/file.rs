@@ -2,7 +2,7 @@
 //! and sox write to a pipe, whose sizes are unknown), FLAC, MP3 and Ogg Vorbis, all through
 //! symphonia; `-` reads the same formats from standard input.
 
-use std::io::Read;
+use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
 
 use symphonia::core::codecs::audio::AudioDecoderOptions;
@@ -66,16 +66,15 @@ fn file_err(path: &Path, message: impl Into<String>) -> Error {
 /// header declares: a WAV written to a pipe cannot know its own.
 pub fn read_audio(path: &Path) -> Result<AudioClip> {
     if path.as_os_str() == STDIN_PATH {
-        return decode(
-            Box::new(ReadOnlySource::new(std::io::stdin())),
-            &Hint::new(),
-            Path::new("standard input"),
-        );
+        return read_audio_from(std::io::stdin(), Path::new("standard input"));
     }
-    let file = std::fs::File::open(path).map_err(|source| Error::Io {
+    let io = |source| Error::Io {
         path: path.to_path_buf(),
         source,
-    })?;
+    };
+    let mut file = std::fs::File::open(path).map_err(io)?;
+    check_wav_head(&read_head(&mut file).map_err(io)?, path)?;
+    file.seek(SeekFrom::Start(0)).map_err(io)?;
     let mut hint = Hint::new();
     if let Some(ext) = path.extension().and_then(|e| e.to_str()) {
         hint.with_extension(ext);
@@ -85,10 +84,54 @@ pub fn read_audio(path: &Path) -> Result<AudioClip> {
 
 /// Decodes audio from any reader (a pipe, bytes in memory); `origin` names it in errors.
 pub fn read_audio_from(
-    reader: impl Read + Send + Sync + 'static,
+    mut reader: impl Read + Send + Sync + 'static,
     origin: &Path,
 ) -> Result<AudioClip> {
-    decode(Box::new(ReadOnlySource::new(reader)), &Hint::new(), origin)
+    let head = read_head(&mut reader).map_err(|source| Error::Io {
+        path: origin.to_path_buf(),
+        source,
+    })?;
+    check_wav_head(&head, origin)?;
+    let source = ReadOnlySource::new(std::io::Cursor::new(head).chain(reader));
+    decode(Box::new(source), &Hint::new(), origin)
+}
+
+/// How much of a file's start [`check_wav_head`] looks at.
+const HEAD_BYTES: usize = 4096;
+
+/// The first [`HEAD_BYTES`] of `r` (fewer if it ends first).
+fn read_head(r: &mut impl Read) -> std::io::Result<Vec<u8>> {
+    let mut head = Vec::with_capacity(HEAD_BYTES);
+    r.take(HEAD_BYTES as u64).read_to_end(&mut head)?;
+    Ok(head)
+}
+
+/// Checks the channel count and rate of a WAV file's `fmt ` chunk, if `head` holds one, before
+/// the decoder sees them: symphonia multiplies them unchecked (a u16 overflow for 65535 channels).
+fn check_wav_head(head: &[u8], path: &Path) -> Result<()> {
+    if head.len() < 12 || &head[..4] != b"RIFF" || &head[8..12] != b"WAVE" {
+        return Ok(());
+    }
+    let u16_at = |i: usize| u16::from_le_bytes([head[i], head[i + 1]]);
+    let u32_at = |i: usize| u32::from_le_bytes([head[i], head[i + 1], head[i + 2], head[i + 3]]);
+    let mut at = 12;
+    while at + 8 <= head.len() {
+        let (id, len) = (&head[at..at + 4], u32_at(at + 4) as usize);
+        if id == b"fmt " {
+            // After the chunk's id and length: format tag, channels, sample rate.
+            if at + 16 <= head.len() {
+                check_channels(path, "WAV", u16_at(at + 10) as usize)?;
+                check_rate(path, "WAV", u32_at(at + 12))?;
+            }
+            return Ok(());
+        }
+        // Chunks are padded to an even length.
+        at = at
+            .saturating_add(8)
+            .saturating_add(len)
+            .saturating_add(len & 1);
+    }
+    Ok(())
 }
 
 fn decode(source: Box<dyn MediaSource>, hint: &Hint, path: &Path) -> Result<AudioClip> {
