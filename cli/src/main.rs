@@ -1,5 +1,6 @@
 //! `facecast`: speech in, face and head animation out over OSC.
 
+mod batch;
 mod bundle;
 mod convert;
 mod model_args;
@@ -28,6 +29,12 @@ enum Command {
     Render(render::RenderArgs),
     /// Re-generate parts of an animation around kept frames (in-betweening, keyframes).
     Edit(render::EditArgs),
+    /// Render a whole list of speech files (folder, glob, CSV/JSON manifest) on every core,
+    /// resuming where a previous run stopped; `--shard I/N` for job arrays (docs/BATCH.md).
+    Batch(batch::BatchArgs),
+    /// One worker of `facecast batch` (started by it; reads jobs on stdin).
+    #[command(hide = true)]
+    BatchWorker,
     /// Stream a speech file through the real-time engine to OSC receivers.
     Stream(stream::StreamArgs),
     /// Animate live from a capture device (ALSA, JACK) to OSC receivers.
@@ -57,6 +64,8 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Render(a) => render::run_render(a),
         Command::Edit(a) => render::run_edit(a),
+        Command::Batch(a) => batch::run(a),
+        Command::BatchWorker => batch::run_worker(),
         Command::Stream(a) => stream::run_stream(a),
         Command::Live(a) => stream::run_live(a),
         Command::Devices => stream::run_devices(),

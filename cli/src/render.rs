@@ -49,7 +49,7 @@ pub struct WindowArgs {
 }
 
 impl WindowArgs {
-    fn options(&self) -> Result<RenderOptions> {
+    pub(crate) fn options(&self) -> Result<RenderOptions> {
         if self.window < 2 {
             bail!("--window {}: a window needs at least 2 frames", self.window);
         }
@@ -101,7 +101,7 @@ fn identity(path: &Path) -> ModelIdentity {
     }
 }
 
-fn to_recording(
+pub(crate) fn to_recording(
     synth: &Holistic,
     opts: RenderOptions,
     values: &[f32],

@@ -109,10 +109,17 @@ fn audio_lost_under_load_is_a_warning_with_the_amount() {
     let parts = stats["silence_filled_s"].as_f64().unwrap()
         + stats["ahead_discarded_s"].as_f64().unwrap()
         + stats["skipped_audio_samples"].as_u64().unwrap() as f64 / 16_000.0;
-    assert!((lost - parts).abs() < 1e-3, "lost {lost} s, its parts {parts} s");
+    assert!(
+        (lost - parts).abs() < 1e-3,
+        "lost {lost} s, its parts {parts} s"
+    );
     let want = format!("warning: {lost:.1} s of audio lost (");
     assert!(stderr.contains(&want), "no `{want}` in: {stderr}");
-    for how in ["sent as silence", "ran ahead of real time", "skipped to catch up"] {
+    for how in [
+        "sent as silence",
+        "ran ahead of real time",
+        "skipped to catch up",
+    ] {
         assert!(stderr.contains(how), "no `{how}` in: {stderr}");
     }
 }
