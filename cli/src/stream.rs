@@ -251,11 +251,13 @@ fn ctrl_c() -> Arc<AtomicBool> {
     stop
 }
 
+/// `duration_reached` is set when `stop` was set by `--duration`, not by the user.
 fn run_engine<S: Source>(
     source: &mut S,
     o: &OutputArgs,
     m: &ModelArgs,
     stop: &AtomicBool,
+    duration_reached: Option<&AtomicBool>,
 ) -> Result<StreamStats> {
     let preset: Preset = o.preset.parse()?;
     // Options are checked before the model loads.
@@ -318,6 +320,9 @@ fn run_engine<S: Source>(
     // when the stream stops with an error.
     let result = run::run(&mut runner, source, stop, &mut Fixed);
     let (mut stats, parts) = runner.finish(&*source);
+    if stats.stopped_by.is_some() && duration_reached.is_some_and(|d| d.load(Ordering::Acquire)) {
+        stats.stopped_by = Some("--duration reached".into());
+    }
     if let Err(e) = result.and(parts.error.map_or(Ok(()), Err)) {
         stats.stopped_by = Some(format!("error: {e}"));
     }
@@ -414,7 +419,7 @@ pub fn run_stream(a: StreamArgs) -> Result<()> {
     } else {
         Box::new(RingSource::paced_file(mono, clip.sample_rate)?)
     };
-    run_engine(&mut source, &a.out, &a.model, &ctrl_c())?;
+    run_engine(&mut source, &a.out, &a.model, &ctrl_c(), None)?;
     Ok(())
 }
 
@@ -434,18 +439,23 @@ pub fn run_live(a: LiveArgs) -> Result<()> {
         );
     }
     let stop = ctrl_c();
+    let reached = Arc::new(AtomicBool::new(false));
     if let Some(d) = a.duration {
         if !(d.is_finite() && d > 0.0) {
             bail!("--duration must be a positive number of seconds");
         }
-        let s = stop.clone();
+        let (s, r) = (stop.clone(), reached.clone());
         std::thread::spawn(move || {
             std::thread::sleep(Duration::from_secs_f64(d));
-            s.store(true, Ordering::Release);
+            // Unless the user stopped first; the reason is set before the stop is seen.
+            if !s.load(Ordering::Acquire) {
+                r.store(true, Ordering::Release);
+                s.store(true, Ordering::Release);
+            }
         });
     }
     let mut source = RingSource::device(input)?;
-    run_engine(&mut source, &a.out, &a.model, &stop)?;
+    run_engine(&mut source, &a.out, &a.model, &stop, Some(&reached))?;
     Ok(())
 }
 

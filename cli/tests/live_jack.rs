@@ -96,10 +96,19 @@ fn live_jack_input_streams_frames_over_osc() {
         std::thread::sleep(Duration::from_millis(20));
     };
     played.store(0, Ordering::Relaxed);
-    active
+    // The port is listed a moment before its client is active and it can be connected (under
+    // load that moment can be long): try again for a while.
+    let t1 = Instant::now();
+    while let Err(e) = active
         .as_client()
         .connect_ports_by_name("facecast_test_player:out", &port_name)
-        .unwrap();
+    {
+        assert!(
+            t1.elapsed() < Duration::from_secs(5),
+            "cannot connect to {port_name}: {e}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
 
     let output = child.wait_with_output().unwrap();
     assert!(
@@ -127,6 +136,7 @@ fn live_jack_input_streams_frames_over_osc() {
         st["latency_ms_p50"].as_f64().is_some(),
         "no latency measured: {st}"
     );
+    assert_eq!(st["stopped_by"], "--duration reached", "{st}");
     assert!(
         played.load(Ordering::Relaxed) >= speech.len(),
         "the speech was not played"
