@@ -50,3 +50,10 @@ if ! command -v cargo >/dev/null; then
   echo "error: cargo not found. Install Rust (stable) with rustup: https://rustup.rs" >&2
   exit 1
 fi
+
+# cargo-fuzz: scripts/fuzz.sh (run by scripts/test.sh) builds and runs the fuzz targets with it
+# (crates.io; pinned, with its own lock file).
+CARGO_FUZZ_VERSION=0.13.2
+if ! command -v cargo-fuzz >/dev/null; then
+  cargo install cargo-fuzz --version "$CARGO_FUZZ_VERSION" --locked
+fi

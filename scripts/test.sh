@@ -23,3 +23,6 @@ cargo clippy --workspace --all-targets --release --locked -- -D warnings
 # The crate graph: no forbidden edge (docs/ARCHITECTURE.md), e.g. engine → candle, plugin → cpal.
 cargo xtask deps
 cargo test --workspace --release --locked
+# Every fuzz target for 15 s over its committed corpus; fails on any crash. Without a sanitizer:
+# a cheaper build and several times the executions of an AddressSanitizer one (fuzz/README.md).
+FUZZ_SANITIZER=none scripts/fuzz.sh 15

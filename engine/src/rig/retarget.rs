@@ -76,7 +76,11 @@ fn parse_channel(name: &str) -> Option<(GroupKind, usize)> {
             .position(|s| s.eq_ignore_ascii_case(rest))?,
         GroupKind::Vertices => {
             let (v, c) = rest.split_once('.')?;
-            3 * v.parse::<usize>().ok()? + XYZ.iter().position(|s| *s == c)?
+            // A vertex index past any layout's is not a channel (and 3 × it may overflow).
+            v.parse::<usize>()
+                .ok()?
+                .checked_mul(3)?
+                .checked_add(XYZ.iter().position(|s| *s == c)?)?
         }
     };
     Some((kind, i))
@@ -539,6 +543,12 @@ mod tests {
         );
         assert_eq!(parse_channel("jaw.w"), None);
         assert_eq!(parse_channel("ears.x"), None);
+        // 3 × this index overflows to 2: it was read as `vertices.0.z`.
+        assert_eq!(parse_channel("vertices.6148914691236517206.x"), None);
+        assert_eq!(
+            parse_channel(&format!("vertices.{}.z", usize::MAX / 3 - 1)),
+            Some((GroupKind::Vertices, usize::MAX - 1))
+        );
     }
 
     #[test]

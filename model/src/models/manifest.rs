@@ -23,7 +23,11 @@
 //! BF16 or F64; only BatchNorm's `num_batches_tracked` counters may be integers), since an
 //! integer tensor would be converted by value and change the model without a word; and a
 //! PyTorch checkpoint's tensors must fit their storage, and their storage the file, before any
-//! is read (safetensors files are checked the same way by the `safetensors` crate).
+//! is read (safetensors files are checked the same way by the `safetensors` crate). Before
+//! candle's pickle reader sees a checkpoint, its `data.pkl` is walked by
+//! `models::pickle_check`: at most 64 MiB, 1 000 000 objects (memo copies
+//! included) nested at most 256 deep, every declared length within the stream; a panic in
+//! candle's reader on a malformed file is an error naming the file.
 
 use std::collections::HashMap;
 use std::fmt::Display;
@@ -65,6 +69,12 @@ pub mod limits {
     pub const AUDIO_DIM: RangeInclusive<usize> = 1..=8192;
     /// A noise sampler's `std` / `std_scale` (and above 0).
     pub const NOISE_SCALE: RangeInclusive<f32> = 0.0..=100.0;
+    /// Bytes of a PyTorch checkpoint's `data.pkl`.
+    pub const PICKLE_BYTES: u64 = 64 << 20;
+    /// Objects its pickle may build, memo copies included.
+    pub const PICKLE_OBJECTS: u64 = 1_000_000;
+    /// How deep its objects may nest.
+    pub const PICKLE_DEPTH: u32 = 256;
 }
 
 /// `field` must lie in `range`; the error names the field, its value and the range.
@@ -195,7 +205,10 @@ pub(crate) fn check_pth_sizes(path: &Path) -> Result<()> {
             source: e,
         })?
         .len() as u128;
-    let infos = candle_core::pickle::read_pth_tensor_info(path, false, None).map_err(|e| {
+    let infos = without_panics(path, || {
+        candle_core::pickle::read_pth_tensor_info(path, false, None)
+    })?
+    .map_err(|e| {
         file_err(format!(
             "cannot read the PyTorch checkpoint (expected a flat state dict saved by torch.save): {e}"
         ))
@@ -206,10 +219,13 @@ pub(crate) fn check_pth_sizes(path: &Path) -> Result<()> {
         let count = dims
             .iter()
             .try_fold(1u128, |a, d| a.checked_mul(*d as u128));
-        let need = count.and_then(|c| c.checked_add(t.layout.start_offset() as u128));
+        // The reader skips the start offset (in bytes) and reads the elements after it.
+        let need = count
+            .and_then(|c| c.checked_mul(elem))
+            .and_then(|b| b.checked_add(t.layout.start_offset() as u128));
         let storage = t.storage_size as u128 * elem;
         match need {
-            Some(n) if n * elem <= storage && storage <= file_len => {}
+            Some(n) if n <= storage && storage <= file_len => {}
             _ => {
                 return Err(file_err(format!(
                     "tensor `{}`: shape {dims:?} of {:?} needs more bytes than its storage ({} \
@@ -220,6 +236,25 @@ pub(crate) fn check_pth_sizes(path: &Path) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Runs candle's pickle reader on `path`, turning a panic in it (malformed data it does not
+/// check, e.g. a tensor rebuilt from too few arguments) into an error naming the file.
+fn without_panics<T>(path: &Path, read: impl FnOnce() -> T) -> Result<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(read)).map_err(|panic| {
+        let what = panic
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "no message".into());
+        Error::File {
+            path: path.to_path_buf(),
+            message: format!(
+                "cannot read the PyTorch checkpoint: candle's pickle reader failed on malformed \
+                 data ({what})"
+            ),
+        }
+    })
 }
 
 /// Which of the two 3DiFACE denoisers a model is.
@@ -404,8 +439,9 @@ pub fn read_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {
         return candle_core::safetensors::load(path, &Device::Cpu)
             .map_err(|e| file_err(format!("cannot read safetensors: {e}")));
     }
+    super::pickle_check::check_pth_pickles(path)?;
     check_pth_sizes(path)?;
-    let tensors = candle_core::pickle::read_all(path).map_err(|e| {
+    let tensors = without_panics(path, || candle_core::pickle::read_all(path))?.map_err(|e| {
         let msg = e.to_string();
         if msg.contains("non-contiguous") {
             file_err(format!(
@@ -651,17 +687,21 @@ fn noise_from_args(n: &Value) -> Result<NoiseConfig> {
 
 /// What `args.yml` says about a model.
 #[derive(Debug, Clone, PartialEq)]
-pub(crate) struct ImportedArgs {
+pub struct ImportedArgs {
+    /// Face or head, from `motion_model.target`.
     pub kind: ModelKind,
     /// `motion_model.params` as written.
     pub model_params: Value,
+    /// `motion_model.target` as written.
     pub model_target: String,
+    /// The `diffusion` section, when there is one.
     pub diffusion: Option<DiffusionConfig>,
+    /// Its noise sampler (`diffusion.params.noise_cfg`), when given.
     pub noise: Option<NoiseConfig>,
 }
 
 /// Parses an `args.yml` (OmegaConf dump of the training args).
-pub(crate) fn import_args_yml(path: &Path) -> Result<ImportedArgs> {
+pub fn import_args_yml(path: &Path) -> Result<ImportedArgs> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
         path: path.to_path_buf(),
         source: e,
@@ -672,7 +712,8 @@ pub(crate) fn import_args_yml(path: &Path) -> Result<ImportedArgs> {
     })
 }
 
-pub(crate) fn parse_args_yml(text: &str) -> Result<ImportedArgs> {
+/// Parses the text of an `args.yml` ([`import_args_yml`] reads it from a file).
+pub fn parse_args_yml(text: &str) -> Result<ImportedArgs> {
     let v: Value = serde_yaml::from_str(text)
         .map_err(|e| Error::Config(format!("args.yml is not valid YAML: {e}")))?;
     let mm = get(&v, "motion_model")
