@@ -13,6 +13,7 @@ PACKAGES=(
   libjack-jackd2-dev jackd2  # JACK capture; the live test runs a JACK server with the dummy backend
   procps                     # pgrep: scripts/test.sh checks that no JACK server is alive
   python3 python3-pip        # python-osc, a third-party VMC sender and decoder in the tests
+  slurm-wlm                  # scripts/slurm-batch-test.sh: `facecast batch --shard` as a real job array
 )
 
 SUDO=""

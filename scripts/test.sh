@@ -23,6 +23,13 @@ cargo clippy --workspace --all-targets --release --locked -- -D warnings
 # The crate graph: no forbidden edge (docs/ARCHITECTURE.md), e.g. engine → candle, plugin → cpal.
 cargo xtask deps
 cargo test --workspace --release --locked
+# `facecast batch --shard` as a 3-task Slurm job array on a one-node cluster it starts itself
+# (slurmd runs jobs as their user, so it needs root).
+if [ "$(id -u)" = 0 ]; then
+  scripts/slurm-batch-test.sh "${CARGO_TARGET_DIR:-target}/release/facecast"
+else
+  echo "note: the Slurm batch test needs root and did not run"
+fi
 # Every fuzz target for 15 s over its committed corpus; fails on any crash. Without a sanitizer:
 # a cheaper build and several times the executions of an AddressSanitizer one (fuzz/README.md).
 FUZZ_SANITIZER=none scripts/fuzz.sh 15

@@ -389,10 +389,16 @@ mod tests {
         // A WAV cut off in its header, and bytes no reader knows.
         std::fs::write(&path, b"RIFF\x10\0\0\0WAVEnope").unwrap();
         let err = read_audio(&path).unwrap_err().to_string();
-        assert!(err.contains("garbage.wav: cannot read the file's header"), "{err}");
+        assert!(
+            err.contains("garbage.wav: cannot read the file's header"),
+            "{err}"
+        );
         std::fs::write(&path, b"nothing audio here, not even a header").unwrap();
         let err = read_audio(&path).unwrap_err().to_string();
-        assert!(err.contains("garbage.wav: not an audio file facecast reads"), "{err}");
+        assert!(
+            err.contains("garbage.wav: not an audio file facecast reads"),
+            "{err}"
+        );
         std::fs::remove_file(&path).ok();
         assert!(read_audio(Path::new("/nonexistent/x.wav")).is_err());
     }
