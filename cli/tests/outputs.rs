@@ -10,7 +10,7 @@ mod common;
 
 use std::io::Write;
 use std::net::UdpSocket;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -50,29 +50,8 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
-/// A fresh folder for one test, removed when dropped unless the test failed.
-struct Scratch(PathBuf);
-
-impl std::ops::Deref for Scratch {
-    type Target = Path;
-    fn deref(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        if !std::thread::panicking() {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-}
-
-fn scratch(name: &str) -> Scratch {
-    let d = std::env::temp_dir().join(format!("facecast-outputs-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    Scratch(d)
+fn scratch(name: &str) -> common::Scratch {
+    common::scratch("outputs", name)
 }
 
 /// Names of the temporary files (`.NAME.tmp-…`) in `dir`.
@@ -86,7 +65,7 @@ fn temp_files(dir: &Path) -> Vec<String> {
 
 /// A 256 kB tmpfs, unmounted when dropped (also when the test fails).
 struct Tmpfs {
-    dir: Scratch,
+    dir: common::Scratch,
 }
 
 impl Tmpfs {

@@ -115,3 +115,29 @@ pub fn speech_dir(tag: &str, name: &str, seconds: f64) -> (PathBuf, PathBuf) {
     let wav = hello_clip(&dir, seconds);
     (dir, wav)
 }
+
+/// A fresh folder for one test, removed when the test passes (kept to look at when it fails).
+pub struct Scratch(PathBuf);
+
+impl std::ops::Deref for Scratch {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// `facecast-<suite>-<pid>-<name>` in the temp folder, empty.
+pub fn scratch(suite: &str, name: &str) -> Scratch {
+    let d = std::env::temp_dir().join(format!("facecast-{suite}-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    Scratch(d)
+}
