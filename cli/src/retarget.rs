@@ -48,8 +48,9 @@ pub struct RigArgs {
     /// Procedural blinks on the ARKit eyeBlink channels.
     #[arg(long)]
     pub blinks: bool,
-    /// Blinks per minute at rest (with --blinks).
-    #[arg(long, default_value_t = facecast_engine::rig::blinks::BlinkConfig::default().rate_per_min)]
+    /// Blinks per minute at rest (with --blinks), above 0 and at most 120.
+    #[arg(long, value_parser = parse_blink_rate,
+          default_value_t = facecast_engine::rig::blinks::BlinkConfig::default().rate_per_min)]
     pub blink_rate: f64,
     /// Procedural gaze (fixations, micro-saccades) on FLAME eyes and ARKit eyeLook channels.
     #[arg(long)]
@@ -76,6 +77,13 @@ fn read_template(path: &Path) -> Result<Vec<f32>> {
         .get("template")
         .with_context(|| format!("{} has no `template` tensor", path.display()))?;
     Ok(t.flatten_all()?.to_vec1::<f32>()?)
+}
+
+/// `--blink-rate`, checked when the arguments are read (before any work).
+fn parse_blink_rate(s: &str) -> std::result::Result<f64, String> {
+    let v: f64 = s.trim().parse().map_err(|e| format!("`{s}`: {e}"))?;
+    facecast_engine::rig::blinks::check_rate(v).map_err(|e| e.to_string())?;
+    Ok(v)
 }
 
 impl RigArgs {
@@ -303,4 +311,20 @@ fn run_apply(a: ApplyArgs) -> Result<()> {
         }
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blink_rates_outside_the_range_are_refused_when_parsed() {
+        for ok in ["17", "0.5", "120"] {
+            assert!(parse_blink_rate(ok).is_ok(), "{ok}");
+        }
+        for bad in ["0", "-5", "120.5", "1e30", "nan", "inf", "fast"] {
+            let e = parse_blink_rate(bad).unwrap_err();
+            assert!(e.contains("blink rate") || e.contains(bad), "{bad}: {e}");
+        }
+    }
 }

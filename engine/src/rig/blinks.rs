@@ -115,14 +115,22 @@ pub(crate) struct Blinks {
     pub phrase_end_count: u64,
 }
 
+/// Most blinks per minute at rest (2 a second is already a twitch).
+pub const MAX_RATE_PER_MIN: f64 = 120.0;
+
+/// Checks a blink rate against (0, [`MAX_RATE_PER_MIN`]].
+pub fn check_rate(rate_per_min: f64) -> Result<()> {
+    if rate_per_min > 0.0 && rate_per_min <= MAX_RATE_PER_MIN {
+        return Ok(());
+    }
+    Err(Error::Config(format!(
+        "blink rate {rate_per_min} per minute is outside (0, {MAX_RATE_PER_MIN}]"
+    )))
+}
+
 impl Blinks {
     pub fn new(cfg: BlinkConfig) -> Result<Blinks> {
-        if !(cfg.rate_per_min > 0.0 && cfg.rate_per_min <= 120.0) {
-            return Err(Error::Config(format!(
-                "blink rate {} per minute is outside (0, 120]",
-                cfg.rate_per_min
-            )));
-        }
+        check_rate(cfg.rate_per_min)?;
         if !(cfg.duration_median_s >= 0.05 && cfg.duration_median_s <= 1.0) {
             return Err(Error::Config(format!(
                 "blink duration {} s is outside 0.05–1 s",
