@@ -86,11 +86,12 @@ fn a_stream_far_behind_real_time_still_stops_at_once() {
     let slow = ["--hop", "1", "--steps", "full", "--no-adapt"];
     let (took, code, rec, stats, _) = stop_with("INT", Duration::from_secs(4), &slow);
     assert_eq!(code, 0);
-    // Within the window in progress (its length as this machine, busy or not, runs it) and the
-    // writing of the outputs.
+    // The stop is seen between two calls of the source, each at most 0.1 s of audio: 3 frames,
+    // 3 windows at hop 1. Then the frames owed for the audio already in (a few windows more)
+    // and the outputs. The old code ran on for 91 s.
     let window_s = stats["compute_s"].as_f64().unwrap() / stats["windows"].as_f64().unwrap();
     assert!(
-        took.as_secs_f64() < 2.0 * window_s + 1.5,
+        took.as_secs_f64() < 8.0 * window_s + 1.5,
         "ended {took:?} after SIGINT, windows take {window_s:.2} s"
     );
     assert_eq!(stats["stopped_by"], "stopped by the user");
