@@ -8,6 +8,7 @@ mod worker;
 
 use std::collections::VecDeque;
 use std::io::{BufRead, BufReader, IsTerminal, Write};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -189,7 +190,12 @@ impl Driver {
             )?))),
             WorkerKind::Process => {
                 let exe = std::env::current_exe().context("finding the facecast binary")?;
+                // A group of its own: a terminal's Ctrl-C (sent to the foreground group) reaches
+                // only the batch, which stops the workers by closing their input once their
+                // line is done. In the batch's group, a worker still starting up would be
+                // killed by it before it could ignore it.
                 let mut child = Command::new(exe)
+                    .process_group(0)
                     .arg("batch-worker")
                     .env("RAYON_NUM_THREADS", threads.to_string())
                     .stdin(Stdio::piped())

@@ -382,8 +382,9 @@ fn complete(out: &Path, key: &str) -> Option<(usize, f64)> {
 /// `{"ready": false, "error": ...}`), then renders one [`Job`] per input line, answering each
 /// with its [`Outcome`]. Ends at the end of its input.
 pub fn run_process() -> Result<()> {
-    // Ctrl-C, SIGTERM and SIGHUP reach the whole process group: the batch decides, lets the
-    // line in flight finish and then closes this worker's input.
+    // The batch starts workers in a process group of their own, so a terminal's Ctrl-C does
+    // not reach them; a signal sent to this process anyway (a `kill` of every facecast) is
+    // ignored as well: the batch decides, lets the line in flight finish, then closes the input.
     let _ = ctrlc::set_handler(|| {});
     let parent = std::os::unix::process::parent_id();
     // The batch sends a job only when this worker is idle and closes the input only then, so
