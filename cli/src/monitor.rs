@@ -92,16 +92,24 @@ pub struct Summary {
     pub malformed: u64,
     /// Frames dropped by the decoder because parts never arrived.
     pub incomplete: u64,
-    /// Places where the frame index jumped forward by more than one (frames with facecast's
-    /// header only: the others carry no index of the sender's).
+    /// Places where the frame index jumped forward by more than one within a stream (frames
+    /// with facecast's header only: the others carry no index of the sender's).
     pub gaps: u64,
     /// Frame indices skipped over in those gaps.
     pub missing: u64,
-    /// Frames whose index was not above the previous one.
+    /// Frames whose index was not above the previous one of their stream.
     pub out_of_order: u64,
-    /// First and last sender frame index (frames with facecast's header).
+    /// First and last sender frame index of the last stream (frames with facecast's header).
     pub first: Option<u64>,
     pub last: Option<u64>,
+    /// facecast streams seen: a sender starts a new one, with a new stream id, whenever its
+    /// frame clock starts again (PROTOCOL.md §1.2); indices compare within a stream only.
+    pub streams: u64,
+    /// The stream id of the last frame with facecast's header (`None`: none, or a sender that
+    /// sends no id).
+    pub stream: Option<u32>,
+    /// Datagrams dropped because their stream had been replaced by a newer one.
+    pub superseded: u64,
     /// Frames that came with facecast's frame header.
     pub with_header: u64,
     /// Frames without it (numbered by this receiver).
@@ -128,8 +136,14 @@ impl Summary {
             self.without_header += 1;
             return;
         }
-        self.with_header += 1;
         let index = f.decoded.frame.index();
+        if self.with_header == 0 || f.decoded.stream != self.stream {
+            self.streams += u64::from(f.decoded.stream.is_some() || self.with_header == 0);
+            // A new stream: its indices start again.
+            (self.first, self.last) = (None, None);
+            self.stream = f.decoded.stream;
+        }
+        self.with_header += 1;
         if let Some(last) = self.last {
             if index > last + 1 {
                 self.gaps += 1;
@@ -177,6 +191,16 @@ impl std::fmt::Display for Summary {
             f.write_str(
                 " (numbered by this receiver: their index is its count of frames, not the sender's)",
             )?;
+        }
+        if self.with_header > 0 {
+            write!(
+                f,
+                "; streams {}, superseded datagrams {}",
+                self.streams, self.superseded
+            )?;
+            if self.streams > 1 {
+                f.write_str(" (indices, gaps and order are per stream; the range is the last's)")?;
+            }
         }
         write!(f, "; ignored messages {}", self.ignored)?;
         if self.unmapped_distinct == 0 {
@@ -248,6 +272,7 @@ fn live_link_frame(p: &LiveLinkPacket) -> facecast_protocol::Result<ReceivedFram
             time_tag: None,
             namespace: None,
             parts: 1,
+            stream: None,
         },
         with_header: true,
         shapes: ARKIT_COUNT,
@@ -419,6 +444,18 @@ pub fn monitor(
             if opts.count.is_some_and(|c| summary.frames >= c) {
                 break;
             }
+            if f.with_header && summary.with_header > 0 && f.decoded.stream != summary.stream {
+                let id = |s: Option<u32>| s.map_or("none".to_string(), |s| format!("{s:08x}"));
+                writeln!(
+                    err,
+                    "new stream {} at frame {} (after stream {} ended at frame {}): the sender \
+                     restarted its frame clock",
+                    id(f.decoded.stream),
+                    f.decoded.frame.index(),
+                    id(summary.stream),
+                    summary.last.map_or("none".to_string(), |l| l.to_string())
+                )?;
+            }
             summary.record(f);
             if !opts.quiet {
                 writeln!(out, "{}", describe(f, opts.values))?;
@@ -450,6 +487,7 @@ pub fn monitor(
     };
     let stats = decoder.stats();
     summary.incomplete = stats.incomplete;
+    summary.superseded = stats.superseded;
     summary.ignored = stats.ignored;
     summary.unmapped_distinct = decoder.unmapped_names().len();
     summary.unmapped_more = decoder.unmapped_forgotten() > 0;
@@ -575,6 +613,49 @@ mod tests {
         let mut f = Frame::zeros(layout.clone(), k, k as f64 / 30.0).unwrap();
         f.values_mut()[17] = 0.8;
         f
+    }
+
+    #[test]
+    fn a_restarted_stream_starts_its_indices_again_and_its_old_tail_is_dropped() {
+        let layout = Arc::new(Layout::new(vec![Group::Arkit]).unwrap());
+        let mut enc = Encoder::new(OscConfig::arkit()).unwrap();
+        let first = enc.stream();
+        let (s, _out, err) = run_with(Listen::Osc(Profile::Arkit), |tx, to| {
+            let send = |enc: &Encoder, k: u64| {
+                for d in enc
+                    .encode(&frame(&layout, k), NtpTime::IMMEDIATELY)
+                    .unwrap()
+                {
+                    tx.send_to(&d, to).unwrap();
+                }
+            };
+            send(&enc, 40);
+            send(&enc, 41);
+            enc.set_stream(first.wrapping_add(1));
+            send(&enc, 0);
+            // The old stream's frame 42, late: dropped, neither a frame nor out of order.
+            enc.set_stream(first);
+            send(&enc, 42);
+            enc.set_stream(first.wrapping_add(1));
+            for k in 1..3 {
+                send(&enc, k);
+            }
+        });
+        assert_eq!(s.frames, 5);
+        assert_eq!((s.streams, s.superseded), (2, 1));
+        assert_eq!((s.gaps, s.out_of_order), (0, 0));
+        assert_eq!((s.first, s.last), (Some(0), Some(2)));
+        assert!(
+            err.contains(&format!(
+                "new stream {:08x} at frame 0 (after stream {first:08x} ended at frame 41)",
+                first.wrapping_add(1)
+            )),
+            "{err}"
+        );
+        assert!(
+            s.to_string().contains("streams 2, superseded datagrams 1"),
+            "{s}"
+        );
     }
 
     #[test]

@@ -15,6 +15,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use facecast_protocol::clock::SAMPLE_RATE;
+use facecast_protocol::osc::new_stream_id;
 use facecast_protocol::{Frame, GroupKind, Layout};
 
 pub use catch_up::CatchUp;
@@ -141,7 +142,8 @@ struct Outputs {
 }
 
 impl Outputs {
-    fn deliver(&mut self, c: Committed, seg: &Segment, source: &dyn Source) {
+    fn deliver(&mut self, c: Committed, run: &Running, source: &dyn Source) {
+        let seg = &run.segment;
         if let Some(ready) = c.audio_ready {
             self.lags.push(ready.elapsed().as_secs_f64());
         }
@@ -180,21 +182,23 @@ impl Outputs {
                 Timing::Immediate
             };
             if self.wait_for_sender {
-                o.send_waiting(frame, timing, c.audio_ready);
+                o.send_waiting(frame, timing, c.audio_ready, run.stream);
             } else {
-                o.send(frame, timing, c.audio_ready);
+                o.send(frame, timing, c.audio_ready, run.stream);
             }
         }
         self.frames += 1;
     }
 }
 
-/// The running segment: where it lies, and the model-rate samples since the restart at which
-/// it began.
+/// The running segment: where it lies, the model-rate samples since the restart at which it
+/// began, and the stream id its frames are sent with (a new one per segment: its frame clock
+/// starts again, PROTOCOL.md §1.2).
 #[derive(Debug, Clone, Copy)]
 struct Running {
     segment: Segment,
     fed_at_start: u64,
+    stream: u32,
 }
 
 /// The loop's state: the scheduler (absent while no model is loaded), the outputs, the
@@ -300,6 +304,11 @@ impl<M: WindowModel> Runner<M> {
         self.out.shaping = shaping;
     }
 
+    /// The OSC sender, if there is one (e.g. for its [`crate::sink::osc::SendCounters`]).
+    pub fn osc(&self) -> Option<&OscSender> {
+        self.out.osc.as_ref()
+    }
+
     /// Replaces the OSC sender; returns the old one (which still sends what it has queued).
     pub fn set_osc(&mut self, osc: Option<OscSender>) -> Option<OscSender> {
         std::mem::replace(&mut self.out.osc, osc)
@@ -398,7 +407,7 @@ impl<M: WindowModel> Runner<M> {
         let before = self.out.lags.len();
         let t = Instant::now();
         let out = &mut self.out;
-        let r = s.push_audio(x, &mut |c| out.deliver(c, &run.segment, source));
+        let r = s.push_audio(x, &mut |c| out.deliver(c, &run, source));
         self.compute += t.elapsed();
         if let Err(e) = r {
             self.drop_segment();
@@ -445,6 +454,7 @@ impl<M: WindowModel> Runner<M> {
         self.running = Some(Running {
             segment: source.segment(self.fed),
             fed_at_start: self.fed,
+            stream: new_stream_id(),
         });
         Ok(())
     }
@@ -460,7 +470,7 @@ impl<M: WindowModel> Runner<M> {
         };
         let t = Instant::now();
         let out = &mut self.out;
-        let r = s.flush(&mut |c| out.deliver(c, &run.segment, source));
+        let r = s.flush(&mut |c| out.deliver(c, &run, source));
         self.compute += t.elapsed();
         r
     }
@@ -747,6 +757,57 @@ mod tests {
         let third: Vec<(u64, f32)> = got.iter().copied().filter(|f| f.0 >= 2000).collect();
         let want: Vec<(u64, f32)> = (0..half).map(|k| (2000 + k, k as f32)).collect();
         assert_eq!(third, want);
+    }
+
+    #[test]
+    fn every_segment_is_sent_as_a_stream_of_its_own() {
+        use facecast_protocol::osc::{Decoder, OscConfig};
+
+        use crate::sink::{OscDestination, SendMode};
+
+        let rx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        rx.set_read_timeout(Some(std::time::Duration::from_millis(500)))
+            .unwrap();
+        let config = OscConfig::flame();
+        let to = rx.local_addr().unwrap().to_string();
+        let dest = OscDestination::new(&to, config.clone()).unwrap();
+        let mut src = Script::new(vec![
+            (Event::Audio { arrival: None }, SECOND / 2),
+            (Event::End, 0),
+            (Event::Audio { arrival: None }, SECOND),
+            (Event::Restart, 0),
+            (Event::Audio { arrival: None }, SECOND / 2),
+        ]);
+        let mut r = runner();
+        r.set_osc(Some(OscSender::start(vec![dest], SendMode::Burst).unwrap()));
+        let counters = r.osc().unwrap().counters();
+        run(&mut r, &mut src, &AtomicBool::new(false), &mut Fixed).unwrap();
+        let (_, parts) = r.finish(&src);
+        let report = parts.osc.unwrap().finish().unwrap();
+        let sent = counters.frames_sent.load(Ordering::Relaxed);
+        assert_eq!(sent, report.frames_sent);
+        assert_eq!(counters.frames_failed.load(Ordering::Relaxed), 0);
+
+        let mut dec = Decoder::new(config.decoder()).unwrap();
+        let mut buf = [0u8; 2048];
+        let mut got: Vec<(u32, u64)> = vec![];
+        while let Ok(n) = rx.recv(&mut buf) {
+            if let Some(f) = dec.push(&buf[..n]).unwrap() {
+                got.push((f.stream.unwrap(), f.frame.index()));
+            }
+        }
+        assert_eq!(got.len() as u64, sent);
+        // Three segments (an end, then a restart, between them): three streams, in order, each
+        // with consecutive indices from its segment's start.
+        let mut streams: Vec<u32> = got.iter().map(|g| g.0).collect();
+        streams.dedup();
+        assert_eq!(streams.len(), 3, "{got:?}");
+        assert!(streams[0] != streams[1] && streams[1] != streams[2] && streams[0] != streams[2]);
+        for s in &streams {
+            let idx: Vec<u64> = got.iter().filter(|g| g.0 == *s).map(|g| g.1).collect();
+            assert!(idx.windows(2).all(|w| w[1] == w[0] + 1), "{idx:?}");
+        }
+        assert_eq!(dec.stats().streams, 3);
     }
 
     #[test]

@@ -7,6 +7,6 @@ pub mod pacing;
 pub mod recorder;
 
 pub use atomic::AtomicFile;
-pub use osc::{OscDestination, OscSender, PacingReport, SendReport, Timing};
+pub use osc::{OscDestination, OscSender, PacingReport, SendCounters, SendReport, Timing};
 pub use pacing::SendMode;
 pub use recorder::{Finished, Recorder};

@@ -17,11 +17,15 @@
 //! - a receiver that silently drops datagrams, a firewall that sends no ICMP, or a datagram lost
 //!   on the way cannot be detected by a UDP sender: those frames count as sent.
 //!
-//! Failures are counted per destination and never stop the stream.
+//! Failures are counted per destination and never stop the stream. Every frame goes out with
+//! the stream id of its segment (PROTOCOL.md §1.2), which the engine changes whenever the frame
+//! clock starts again; Live Link Face packets have no place for one.
 
 use std::collections::VecDeque;
 use std::io::ErrorKind;
 use std::net::{Ipv4Addr, Ipv6Addr, SocketAddr, ToSocketAddrs, UdpSocket};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -120,9 +124,17 @@ enum WireEncoder {
 }
 
 impl WireEncoder {
-    fn encode(&self, frame: &Frame, tag: NtpTime) -> std::result::Result<Vec<Vec<u8>>, String> {
+    fn encode(
+        &mut self,
+        frame: &Frame,
+        tag: NtpTime,
+        stream: u32,
+    ) -> std::result::Result<Vec<Vec<u8>>, String> {
         match self {
-            WireEncoder::Osc(e) => e.encode(frame, tag).map_err(|e| e.to_string()),
+            WireEncoder::Osc(e) => {
+                e.set_stream(stream);
+                e.encode(frame, tag).map_err(|e| e.to_string())
+            }
             WireEncoder::LiveLink { subject, device_id } => {
                 LiveLinkPacket::from_frame(frame, subject, device_id)
                     .and_then(|p| p.encode())
@@ -148,6 +160,21 @@ struct Outgoing {
     frame: Frame,
     timing: Timing,
     audio_ready: Option<Instant>,
+    /// The stream id of the frame's segment.
+    stream: u32,
+}
+
+/// Running totals of a sender, readable while it runs (e.g. by a plugin's window), unlike the
+/// [`SendReport`] it returns at the end.
+#[derive(Debug, Default)]
+pub struct SendCounters {
+    /// Frames sent (to every destination).
+    pub frames_sent: AtomicU64,
+    /// Frames of those that failed for at least one destination as the sender knew when they
+    /// left: a datagram the OS refused, a port-unreachable answer already back (on loopback it
+    /// is), or a frame that could not be encoded. [`DestinationReport::frames_failed`] also
+    /// counts answers that come later.
+    pub frames_failed: AtomicU64,
 }
 
 /// What the sender did, returned when it stops.
@@ -271,6 +298,7 @@ pub struct OscSender {
     tx: Option<Sender<Outgoing>>,
     handle: Option<JoinHandle<Result<SendReport>>>,
     dropped: u64,
+    counters: Arc<SendCounters>,
 }
 
 impl OscSender {
@@ -294,24 +322,39 @@ impl OscSender {
         }
         // A few seconds of frames: enough to ride out a scheduling hiccup, bounded so memory is too.
         let (tx, rx) = crossbeam_channel::bounded(256);
+        let counters = Arc::new(SendCounters::default());
+        let live = counters.clone();
         let handle = std::thread::Builder::new()
             .name("facecast-osc".into())
-            .spawn(move || run(rx, targets, mode))
+            .spawn(move || run(rx, targets, mode, &live))
             .map_err(|e| Error::InvalidInput(format!("cannot start the OSC thread: {e}")))?;
         Ok(Self {
             tx: Some(tx),
             handle: Some(handle),
             dropped: 0,
+            counters,
         })
     }
 
-    /// Hands a frame to the sender without waiting.
-    pub fn send(&mut self, frame: Frame, timing: Timing, audio_ready: Option<Instant>) {
+    /// Its running totals.
+    pub fn counters(&self) -> Arc<SendCounters> {
+        self.counters.clone()
+    }
+
+    /// Hands a frame of stream `stream` to the sender without waiting.
+    pub fn send(
+        &mut self,
+        frame: Frame,
+        timing: Timing,
+        audio_ready: Option<Instant>,
+        stream: u32,
+    ) {
         let Some(tx) = &self.tx else { return };
         match tx.try_send(Outgoing {
             frame,
             timing,
             audio_ready,
+            stream,
         }) {
             Ok(()) => {}
             Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => self.dropped += 1,
@@ -321,12 +364,19 @@ impl OscSender {
     /// Hands a frame to the sender, waiting while its queue is full: for callers that must lose
     /// no frame and may wait (the plugin's engine thread in an offline render), never for a
     /// real-time thread.
-    pub fn send_waiting(&mut self, frame: Frame, timing: Timing, audio_ready: Option<Instant>) {
+    pub fn send_waiting(
+        &mut self,
+        frame: Frame,
+        timing: Timing,
+        audio_ready: Option<Instant>,
+        stream: u32,
+    ) {
         let Some(tx) = &self.tx else { return };
         let out = Outgoing {
             frame,
             timing,
             audio_ready,
+            stream,
         };
         if tx.send(out).is_err() {
             self.dropped += 1;
@@ -478,13 +528,20 @@ impl Target {
         }
     }
 
-    /// Sends one frame's datagrams; `Some(when)` the first one left.
-    fn send(&mut self, frame: &Frame, tag: NtpTime, totals: &mut SendReport) -> Option<Instant> {
+    /// Sends one frame's datagrams; `Some(when)` the first one left, and whether every
+    /// datagram went out.
+    fn send(
+        &mut self,
+        out: &Outgoing,
+        tag: NtpTime,
+        totals: &mut SendReport,
+    ) -> (Option<Instant>, bool) {
+        let frame = &out.frame;
         self.check_late_error(totals);
         self.report.frames += 1;
         let mut ok = true;
         let mut first_sent = None;
-        match self.enc.encode(frame, tag) {
+        match self.enc.encode(frame, tag, out.stream) {
             Err(e) => {
                 ok = false;
                 self.fail(format!("frame {}: {e}", frame.index()), totals);
@@ -525,11 +582,16 @@ impl Target {
             self.report.frames_failed += 1;
         }
         self.last_ok = ok;
-        first_sent
+        (first_sent, ok)
     }
 }
 
-fn run(rx: Receiver<Outgoing>, mut targets: Vec<Target>, mode: SendMode) -> Result<SendReport> {
+fn run(
+    rx: Receiver<Outgoing>,
+    mut targets: Vec<Target>,
+    mode: SendMode,
+    counters: &SendCounters,
+) -> Result<SendReport> {
     let mut report = SendReport::default();
     let mut pacing = PacingReport::default();
     let mut pacer = Pacer::new(PacerConfig::default());
@@ -547,7 +609,7 @@ fn run(rx: Receiver<Outgoing>, mut targets: Vec<Target>, mode: SendMode) -> Resu
                         .added_delay_ms
                         .push((now - q.arrived).max(0) as f64 / 1e6);
                 }
-                send_frame(&mut targets, q.out, q.tag, &mut report);
+                send_frame(&mut targets, q.out, q.tag, &mut report, counters);
                 continue;
             }
         }
@@ -619,14 +681,27 @@ fn run(rx: Receiver<Outgoing>, mut targets: Vec<Target>, mode: SendMode) -> Resu
     Ok(report)
 }
 
-fn send_frame(targets: &mut [Target], out: Outgoing, tag: NtpTime, report: &mut SendReport) {
+fn send_frame(
+    targets: &mut [Target],
+    out: Outgoing,
+    tag: NtpTime,
+    report: &mut SendReport,
+    counters: &SendCounters,
+) {
     let mut first_sent: Option<Instant> = None;
+    let mut all_ok = true;
     for t in targets.iter_mut() {
-        if let Some(at) = t.send(&out.frame, tag, report) {
+        let (at, ok) = t.send(&out, tag, report);
+        all_ok &= ok;
+        if let Some(at) = at {
             first_sent.get_or_insert(at);
         }
     }
     report.frames_sent += 1;
+    counters.frames_sent.fetch_add(1, Ordering::Relaxed);
+    if !all_ok {
+        counters.frames_failed.fetch_add(1, Ordering::Relaxed);
+    }
     report.indices.push(out.frame.index());
     if let (Some(ready), Some(sent)) = (out.audio_ready, first_sent) {
         report
@@ -683,7 +758,7 @@ mod tests {
         )
         .unwrap();
         for f in frames(20) {
-            sender.send_waiting(f, Timing::Immediate, None);
+            sender.send_waiting(f, Timing::Immediate, None, 1);
         }
         let report = sender.finish().unwrap();
         assert_eq!((received(&v4), received(&v6)), (20, 20));

@@ -8,6 +8,10 @@
 //! incomplete). A part whose frame index matches an incomplete frame but which does not belong
 //! to it (other part count, time, time tag or namespace, or a different part in a slot already
 //! filled: a restarted stream, or stale parts) replaces that frame instead of being rejected.
+//!
+//! Streams ([`super::stream`]): per namespace the stream id seen last is current; datagrams of
+//! a stream it replaced are dropped (counted as [`DecoderStats::superseded`]), and so are the
+//! replaced stream's incomplete frames.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -18,6 +22,7 @@ use super::config::{validate_namespace, DecoderConfig, Profile};
 use super::names::{NameMatching, ResolvedNames};
 use super::ntp::NtpTime;
 use super::packet::{decode_packet, Header};
+use super::stream::{StreamTracker, StreamVerdict};
 use super::{arkit, flame, vmc};
 use crate::error::{Error, Result};
 use crate::frame::Frame;
@@ -30,9 +35,9 @@ pub const MAX_PENDING: usize = 8;
 /// Most parts (datagrams) a frame may announce for reassembly; a frame announcing more is
 /// rejected. facecast splits a frame into a few parts except for `flame` vertices: 5023 FLAME
 /// vertices with every other group (50 expressions, rotations, eyes, 52 ARKit weights) at the
-/// smallest datagram size, 576 bytes, take 165 parts bundled and 147 unbundled under the
-/// default namespace `/facecast/default`, and at most 300 under any namespace (bundled, a
-/// 121-byte one); at the default 1472 bytes at most 89 (tested below). Memory is bounded by
+/// smallest datagram size, 576 bytes, take 170 parts bundled and 147 unbundled under the
+/// default namespace `/facecast/default`, and at most 318 under any namespace (bundled, one of
+/// 119–121 bytes); at the default 1472 bytes at most 89 (tested below). Memory is bounded by
 /// [`MAX_PENDING_BYTES`], not by this.
 pub const MAX_FRAME_PARTS: u32 = 320;
 
@@ -73,6 +78,9 @@ pub struct DecodedFrame {
     pub namespace: Option<String>,
     /// How many datagrams carried the frame.
     pub parts: u32,
+    /// The sender's stream id (`None` from senders that send none): frame indices compare
+    /// within one stream only.
+    pub stream: Option<u32>,
 }
 
 /// Counters kept by a [`Decoder`].
@@ -84,8 +92,14 @@ pub struct DecoderStats {
     pub frames: u64,
     /// Datagrams (or completed frames) rejected as malformed.
     pub malformed: u64,
-    /// Frames dropped because their remaining parts never came.
+    /// Frames dropped because their remaining parts never came (or their stream was replaced
+    /// before they did).
     pub incomplete: u64,
+    /// Datagrams dropped because their stream had been replaced by a newer one on the same
+    /// namespace (the tail of a stopped stream, still in flight).
+    pub superseded: u64,
+    /// Streams that started (distinct stream ids, each counted when it first became current).
+    pub streams: u64,
 }
 
 struct Pending {
@@ -119,6 +133,10 @@ pub struct Decoder {
     pub(super) names: ResolvedNames,
     pending: BTreeMap<u64, Pending>,
     unbundled: Option<Pending>,
+    /// Messages still to skip of an unbundled frame of a superseded stream (they carry no
+    /// header of their own).
+    skipping_unbundled: u32,
+    streams: StreamTracker,
     /// Bytes held by `pending` and `unbundled` together.
     held: usize,
     /// Frames started so far (the next [`Pending::seq`]).
@@ -146,6 +164,8 @@ impl Decoder {
             names,
             pending: BTreeMap::new(),
             unbundled: None,
+            skipping_unbundled: 0,
+            streams: StreamTracker::default(),
             held: 0,
             started: 0,
             last_layout: None,
@@ -265,6 +285,9 @@ impl Decoder {
                     ))
                 })?;
                 let header = parse_header(first)?;
+                if !self.admit(&header, &namespace) {
+                    return Ok(None);
+                }
                 if header.count as usize != rest.len() {
                     return Err(Error::Malformed(format!(
                         "frame {} part {}: header announces {} messages, the bundle has {}",
@@ -287,6 +310,11 @@ impl Decoder {
                         )));
                     }
                     self.drop_unbundled();
+                    self.skipping_unbundled = 0;
+                    if !self.admit(&header, &namespace) {
+                        self.skipping_unbundled = header.parts - 1;
+                        return Ok(None);
+                    }
                     let seq = self.next_seq();
                     let mut p = Pending {
                         header,
@@ -302,6 +330,11 @@ impl Decoder {
                     }
                     p.parts.push(Some(Vec::new()));
                     self.unbundled = Some(p);
+                    return Ok(None);
+                }
+                if self.skipping_unbundled > 0 {
+                    self.skipping_unbundled -= 1;
+                    self.stats.superseded += 1;
                     return Ok(None);
                 }
                 let Some(index) = self.unbundled.as_ref().map(|p| p.header.index) else {
@@ -335,7 +368,7 @@ impl Decoder {
 
     /// Whether an unbundled frame is being collected (its header came, parts are missing).
     pub(super) fn collecting_unbundled(&self) -> bool {
-        self.unbundled.is_some()
+        self.unbundled.is_some() || self.skipping_unbundled > 0
     }
 
     /// `Ok(Some(ns))` if `addr` is a frame header address (`ns` is the flame/arkit namespace).
@@ -355,6 +388,38 @@ impl Decoder {
                 }
                 validate_namespace(ns).map_err(|e| Error::Malformed(e.to_string()))?;
                 Ok(Some(Some(ns.to_string())))
+            }
+        }
+    }
+
+    /// The stream rule for a header: false (and counted) if its stream was superseded; when it
+    /// starts a stream, the incomplete frames of the stream it replaces are dropped.
+    fn admit(&mut self, header: &Header, namespace: &Option<String>) -> bool {
+        match self.streams.check(namespace.as_deref(), header.stream) {
+            StreamVerdict::Current => true,
+            StreamVerdict::Superseded => {
+                self.stats.superseded += 1;
+                false
+            }
+            StreamVerdict::Started { replaced } => {
+                self.stats.streams += 1;
+                if let Some(old) = replaced {
+                    let stale =
+                        |p: &Pending| p.header.stream == Some(old) && p.namespace == *namespace;
+                    let keys: Vec<u64> = self
+                        .pending
+                        .iter()
+                        .filter(|(_, p)| stale(p))
+                        .map(|(k, _)| *k)
+                        .collect();
+                    for k in keys {
+                        self.replace(k);
+                    }
+                    if self.unbundled.as_ref().is_some_and(stale) {
+                        self.drop_unbundled();
+                    }
+                }
+                true
             }
         }
     }
@@ -381,6 +446,7 @@ impl Decoder {
         let bytes = messages_bytes(&messages);
         if let Some(p) = self.pending.get(&header.index) {
             let other_frame = p.header.parts != header.parts
+                || p.header.stream != header.stream
                 || p.header.time.to_bits() != header.time.to_bits()
                 || p.tag != tag
                 || p.namespace != namespace;
@@ -484,6 +550,7 @@ impl Decoder {
             time_tag: p.tag,
             namespace: p.namespace.clone(),
             parts: p.header.parts,
+            stream: p.header.stream,
         })
     }
 }
@@ -629,6 +696,91 @@ mod tests {
         assert!(e.contains("received twice"), "{e}");
     }
 
+    /// Frames 0..n of one stream of `enc`, as datagrams (`v` in every weight).
+    fn stream_datagrams(enc: &Encoder, n: u64, v: f32) -> Vec<Vec<Vec<u8>>> {
+        let layout = Arc::new(Layout::new(vec![Group::Arkit]).unwrap());
+        (0..n)
+            .map(|k| {
+                enc.encode(&arkit_frame(&layout, k, v), NtpTime::IMMEDIATELY)
+                    .unwrap()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_restarted_stream_is_told_apart_and_the_old_tail_is_dropped() {
+        for packing in [Packing::Bundled, Packing::Unbundled] {
+            let mut cfg = OscConfig::arkit();
+            cfg.packing = packing;
+            let mut enc = Encoder::new(cfg.clone()).unwrap();
+            let old = stream_datagrams(&enc, 6, 0.25);
+            enc.set_stream(enc.stream().wrapping_add(1));
+            let new = stream_datagrams(&enc, 3, 0.75);
+            let mut dec = Decoder::new(cfg.decoder()).unwrap();
+            let mut got = vec![];
+            let mut push = |d: &[u8], dec: &mut Decoder| {
+                if let Some(f) = dec.push(d).unwrap() {
+                    got.push((f.stream, f.frame.index(), f.frame.values()[0]));
+                }
+            };
+            // The old stream's frames 0–3; its 4 and 5 were still being paced out when the
+            // new stream (frames 0–2 again) started, and arrive interleaved with it.
+            for f in &old[..4] {
+                f.iter().for_each(|d| push(d, &mut dec));
+            }
+            for (a, b) in new.iter().zip(&old[4..]) {
+                a.iter().for_each(|d| push(d, &mut dec));
+                b.iter().for_each(|d| push(d, &mut dec));
+            }
+            new[2].iter().for_each(|d| push(d, &mut dec));
+            let (s_old, s_new) = (Some(enc.stream() - 1), Some(enc.stream()));
+            let want: Vec<_> = (0..4)
+                .map(|k| (s_old, k, 0.25))
+                .chain((0..3).map(|k| (s_new, k, 0.75)))
+                .collect();
+            assert_eq!(got, want, "{packing:?}");
+            let st = dec.stats();
+            assert_eq!(st.streams, 2);
+            let per_frame = old[4].len() as u64;
+            assert_eq!(st.superseded, 2 * per_frame, "{packing:?}");
+            assert_eq!((st.malformed, st.incomplete), (0, 0));
+        }
+    }
+
+    #[test]
+    fn a_replaced_streams_incomplete_frames_are_dropped() {
+        let layout =
+            Arc::new(Layout::new(vec![Group::Arkit, Group::Vertices { count: 400 }]).unwrap());
+        let frame =
+            |k: u64| Frame::new(layout.clone(), k, k as f64 / 30.0, vec![0.5; 52 + 1200]).unwrap();
+        let mut enc = Encoder::new(OscConfig::flame()).unwrap();
+        let old = enc.encode(&frame(9), NtpTime::IMMEDIATELY).unwrap();
+        enc.set_stream(enc.stream().wrapping_add(1));
+        let new = enc.encode(&frame(0), NtpTime::IMMEDIATELY).unwrap();
+        let mut dec = Decoder::new(OscConfig::flame().decoder()).unwrap();
+        assert!(dec.push(&old[0]).unwrap().is_none());
+        assert!(dec.pending_bytes() > 0);
+        assert!(dec.push(&new[0]).unwrap().is_none());
+        // Frame 9 of the old stream will never complete: it was dropped when the new one began.
+        assert_eq!(dec.stats().incomplete, 1);
+        for d in &old[1..] {
+            assert!(dec.push(d).unwrap().is_none());
+        }
+        let f = new[1..].iter().find_map(|d| dec.push(d).unwrap()).unwrap();
+        assert_eq!(f.frame.index(), 0);
+        assert_eq!(dec.pending_bytes(), 0);
+        assert_eq!(dec.stats().superseded, old.len() as u64 - 1);
+    }
+
+    #[test]
+    fn headers_without_a_stream_id_still_decode() {
+        // A sender of before the stream id: five header arguments.
+        let mut dec = Decoder::new(OscConfig::arkit().decoder()).unwrap();
+        let f = dec.push(&part(4, 0, 1, 52)).unwrap().unwrap();
+        assert_eq!((f.frame.index(), f.stream), (4, None));
+        assert_eq!(dec.stats().streams, 0);
+    }
+
     /// The largest frame facecast sends: 5023 vertices and every other group.
     fn largest_frame() -> Frame {
         let layout = Arc::new(
@@ -667,11 +819,11 @@ mod tests {
                 .flatten()
                 .max()
         };
-        assert_eq!(parts_for(NS.len(), 576, Packing::Bundled), Some(165));
+        assert_eq!(parts_for(NS.len(), 576, Packing::Bundled), Some(170));
         assert_eq!(parts_for(NS.len(), 576, Packing::Unbundled), Some(147));
-        // Over every namespace length (1472 bytes: 89 at 256 bytes; 576: 300 at 121 bytes).
+        // Over every namespace length (1472 bytes: 89 at 254–256 bytes; 576: 318 at 119–121).
         assert_eq!(most(1472), Some(89));
-        assert_eq!(most(576), Some(300));
+        assert_eq!(most(576), Some(318));
         assert!(most(576).unwrap() < MAX_FRAME_PARTS as usize);
         // And such a frame decodes, both ways.
         for packing in [Packing::Bundled, Packing::Unbundled] {

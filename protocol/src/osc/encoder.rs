@@ -6,6 +6,7 @@ use super::config::{validate_namespace, OscConfig, Packing, ProfileOptions};
 use super::names::ResolvedNames;
 use super::ntp::NtpTime;
 use super::packet::{message_size, packetize, Header};
+use super::stream::new_stream_id;
 use super::{arkit, flame, vmc};
 use crate::error::{Error, Result};
 use crate::frame::Frame;
@@ -16,11 +17,13 @@ pub struct Encoder {
     config: OscConfig,
     names: ResolvedNames,
     header_addr: String,
+    /// Sent in every frame header ([`super::stream`]).
+    stream: u32,
 }
 
 impl Encoder {
-    /// An encoder for `config`. Errors if the config is invalid (namespace, datagram limit,
-    /// name map).
+    /// An encoder for `config`, sending a new stream id ([`new_stream_id`]). Errors if the
+    /// config is invalid (namespace, datagram limit, name map).
     pub fn new(config: OscConfig) -> Result<Encoder> {
         config.validate()?;
         let (names, header_addr) = match &config.profile {
@@ -48,7 +51,19 @@ impl Encoder {
             config,
             names,
             header_addr,
+            stream: new_stream_id(),
         })
+    }
+
+    /// The stream id its frame headers carry.
+    pub fn stream(&self) -> u32 {
+        self.stream
+    }
+
+    /// Starts another stream (the sender's frame clock starts again): its frames carry `id`,
+    /// e.g. from [`new_stream_id`].
+    pub fn set_stream(&mut self, id: u32) {
+        self.stream = id;
     }
 
     /// The configuration.
@@ -80,8 +95,7 @@ impl Encoder {
         packetize(
             messages,
             &self.header_addr,
-            frame.index(),
-            frame.time() as f32,
+            Header::of_frame(frame.index(), frame.time() as f32, Some(self.stream)),
             time_tag,
             self.config.packing,
             self.config.max_datagram,
@@ -94,14 +108,8 @@ impl Encoder {
         match self.config.packing {
             Packing::Unbundled => max,
             Packing::Bundled => {
-                let header = Header {
-                    index: frame.index(),
-                    time: 0.0,
-                    part: 0,
-                    parts: 1,
-                    count: 0,
-                }
-                .message(&self.header_addr);
+                let header = Header::of_frame(frame.index(), 0.0, Some(self.stream))
+                    .message(&self.header_addr);
                 max.saturating_sub(16 + 4 + message_size(&header) + 4)
             }
         }

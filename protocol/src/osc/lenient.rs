@@ -9,7 +9,7 @@ use super::config::{DecoderConfig, Profile};
 use super::decoder::{DecodedFrame, Decoder};
 use super::names::{NameMatching, ShapeMatch};
 use super::ntp::NtpTime;
-use super::packet::{decode_packet, type_tags};
+use super::packet::{decode_packet, type_tags, Header};
 use super::vmc;
 use crate::arkit::ARKIT_COUNT;
 use crate::error::{Error, Result};
@@ -159,6 +159,11 @@ pub struct LenientStats {
     pub unmapped: u64,
     /// facecast frames dropped because their remaining parts never came.
     pub incomplete: u64,
+    /// facecast datagrams dropped because their stream had been replaced
+    /// ([`super::DecoderStats::superseded`]).
+    pub superseded: u64,
+    /// facecast streams that started ([`super::DecoderStats::streams`]).
+    pub streams: u64,
     /// What could not be read, per [`ProblemKind`] in the order of [`ProblemKind::ALL`].
     pub problems: [u64; ProblemKind::ALL.len()],
 }
@@ -238,7 +243,7 @@ impl Partial {
 }
 
 /// Decodes facecast's own streams exactly as [`Decoder`] does (datagrams holding its frame
-/// header, i.e. the profile's header address with `(i f i i i)` arguments, and bare messages
+/// header, i.e. the profile's header address with `(i f i i i)` or `(i f i i i i)` arguments, and bare messages
 /// continuing an unbundled facecast frame; multi-part reassembly) and, in the same stream,
 /// frames of senders that send no facecast header:
 ///
@@ -353,6 +358,8 @@ impl LenientDecoder {
     pub fn stats(&self) -> LenientStats {
         LenientStats {
             incomplete: self.strict.stats.incomplete,
+            superseded: self.strict.stats.superseded,
+            streams: self.strict.stats.streams,
             ..self.stats
         }
     }
@@ -406,20 +413,12 @@ impl LenientDecoder {
     }
 
     /// Whether the strict decoder reads this packet: it holds a frame header (the profile's
-    /// header address with the header's `(i f i i i)` arguments) anywhere, or it is a bare
+    /// header address with the header's arguments) anywhere, or it is a bare
     /// message continuing an unbundled facecast frame.
     fn is_facecast(&self, packet: &OscPacket) -> bool {
         let is_header = |m: &OscMessage| {
-            matches!(
-                m.args.as_slice(),
-                [
-                    OscType::Int(_),
-                    OscType::Float(_),
-                    OscType::Int(_),
-                    OscType::Int(_),
-                    OscType::Int(_)
-                ]
-            ) && !matches!(self.strict.header_namespace(&m.addr), Ok(None))
+            Header::has_header_arguments(m)
+                && !matches!(self.strict.header_namespace(&m.addr), Ok(None))
         };
         match packet {
             OscPacket::Message(m) => is_header(m) || self.strict.collecting_unbundled(),
@@ -804,6 +803,7 @@ impl LenientDecoder {
                 time_tag: p.tag,
                 namespace: p.namespace,
                 parts: p.datagrams.max(1),
+                stream: None,
             },
             with_header: false,
             sender_time: time,

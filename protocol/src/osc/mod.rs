@@ -7,9 +7,10 @@
 //!   `Neck`/`Head` bones in Unity's left-handed frame.
 //!
 //! Every datagram of a frame starts with a frame header message carrying the frame index, its
-//! stream time, and which part of how many this datagram is, so a receiver can reassemble a frame
-//! that was split to keep datagrams under [`OscConfig::max_datagram`]. All split bundles of one
-//! frame carry the same time tag. Only `i`, `f` and `s` arguments are sent (float32 only).
+//! stream time, which part of how many this datagram is, and the sender's stream id, so a
+//! receiver can reassemble a frame that was split to keep datagrams under
+//! [`OscConfig::max_datagram`] and tell a restarted stream from the one before. All split
+//! bundles of one frame carry the same time tag. Only `i`, `f` and `s` arguments are sent (float32 only).
 //!
 //! ```
 //! use std::sync::Arc;
@@ -37,6 +38,7 @@ mod lenient;
 mod names;
 mod ntp;
 mod packet;
+mod stream;
 pub mod vmc;
 
 pub use config::{
@@ -56,3 +58,4 @@ pub use names::{
 };
 pub use ntp::NtpTime;
 pub use packet::{decode_packet, MAX_BUNDLE_DEPTH};
+pub use stream::{new_stream_id, StreamTracker, StreamVerdict, MAX_NAMESPACES, MAX_SUPERSEDED};

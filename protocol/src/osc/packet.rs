@@ -32,8 +32,10 @@ pub(crate) fn message_size(m: &OscMessage) -> usize {
 }
 
 /// The first message of every datagram of a frame:
-/// `(i index)(f time)(i part)(i parts)(i count)`, where `count` is the number of messages after
-/// the header in this datagram (so a datagram truncated at a message boundary is detected).
+/// `(i index)(f time)(i part)(i parts)(i count)(i stream)`, where `count` is the number of
+/// messages after the header in this datagram (so a datagram truncated at a message boundary is
+/// detected) and `stream` the sender's stream id ([`super::stream`]). Headers of senders older
+/// than the stream id have five arguments (`stream` is `None`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) struct Header {
     pub index: u64,
@@ -41,25 +43,64 @@ pub(crate) struct Header {
     pub part: u32,
     pub parts: u32,
     pub count: u32,
+    pub stream: Option<u32>,
 }
 
 impl Header {
+    /// The header of a one-part frame with no messages after it; [`packetize`] fills in the
+    /// part fields of each datagram.
+    pub fn of_frame(index: u64, time: f32, stream: Option<u32>) -> Header {
+        Header {
+            index,
+            time,
+            part: 0,
+            parts: 1,
+            count: 0,
+            stream,
+        }
+    }
+
     pub fn message(&self, addr: &str) -> OscMessage {
+        let mut args = vec![
+            OscType::Int(self.index as i32),
+            OscType::Float(self.time),
+            OscType::Int(self.part as i32),
+            OscType::Int(self.parts as i32),
+            OscType::Int(self.count as i32),
+        ];
+        if let Some(id) = self.stream {
+            // The id's bits as an int32: an opaque value, compared for equality only.
+            args.push(OscType::Int(id as i32));
+        }
         OscMessage {
             addr: addr.to_string(),
-            args: vec![
-                OscType::Int(self.index as i32),
-                OscType::Float(self.time),
-                OscType::Int(self.part as i32),
-                OscType::Int(self.parts as i32),
-                OscType::Int(self.count as i32),
-            ],
+            args,
         }
+    }
+
+    /// Whether `m`'s arguments have a header's types: `(i f i i i)`, and the stream id `i`
+    /// optional.
+    pub fn has_header_arguments(m: &OscMessage) -> bool {
+        matches!(
+            m.args.as_slice(),
+            [
+                OscType::Int(_),
+                OscType::Float(_),
+                OscType::Int(_),
+                OscType::Int(_),
+                OscType::Int(_),
+                ..
+            ] if m.args.len() == 5 || (m.args.len() == 6 && matches!(m.args[5], OscType::Int(_)))
+        )
     }
 
     /// Parse a header's arguments; errors on wrong types, negative values, `part >= parts`.
     pub fn parse(m: &OscMessage) -> Result<Header> {
-        match m.args.as_slice() {
+        let (args, stream) = match m.args.as_slice() {
+            [head @ .., OscType::Int(id)] if head.len() == 5 => (head, Some(*id as u32)),
+            all => (all, None),
+        };
+        match args {
             [OscType::Int(index), OscType::Float(time), OscType::Int(part), OscType::Int(parts), OscType::Int(count)] =>
             {
                 if *index < 0 || *part < 0 || *parts <= 0 || part >= parts || *count < 0 {
@@ -83,10 +124,12 @@ impl Header {
                     part: *part as u32,
                     parts: *parts as u32,
                     count: *count as u32,
+                    stream,
                 })
             }
             _ => Err(Error::Malformed(format!(
-                "{}: expected arguments (i frame)(f time)(i part)(i parts)(i count), got {}",
+                "{}: expected arguments (i frame)(f time)(i part)(i parts)(i count)(i stream), \
+                 the stream id optional, got {}",
                 m.addr,
                 type_tags(m)
             ))),
@@ -123,32 +166,24 @@ fn encode(p: &OscPacket) -> Result<Vec<u8>> {
     rosc::encoder::encode(p).map_err(|e| Error::Config(format!("OSC encoding failed: {e}")))
 }
 
-/// Split a frame's messages into datagrams no larger than `max`, each led by a header.
+/// Split a frame's messages into datagrams no larger than `max`, each led by `frame`'s header
+/// (its part fields set per datagram).
 pub(crate) fn packetize(
     messages: Vec<OscMessage>,
     header_addr: &str,
-    index: u64,
-    time: f32,
+    frame: Header,
     time_tag: NtpTime,
     packing: Packing,
     max: usize,
 ) -> Result<Vec<Vec<u8>>> {
+    let index = frame.index;
     if index > i32::MAX as u64 {
         return Err(Error::Encode {
             frame: index,
             message: format!("frame index is above {} (int32 on the wire)", i32::MAX),
         });
     }
-    let header_size = message_size(
-        &Header {
-            index,
-            time,
-            part: 0,
-            parts: 1,
-            count: 0,
-        }
-        .message(header_addr),
-    );
+    let header_size = message_size(&frame.message(header_addr));
     let too_large = |m: &OscMessage, need: usize| Error::Encode {
         frame: index,
         message: format!(
@@ -206,11 +241,10 @@ pub(crate) fn packetize(
             Packing::Unbundled => 0,
         };
         let header = Header {
-            index,
-            time,
             part: part as u32,
             parts,
             count,
+            ..frame
         }
         .message(header_addr);
         let packet = match packing {
@@ -378,7 +412,8 @@ mod tests {
             seconds: 5,
             fraction: 6,
         };
-        let d = packetize(msgs, "/h", 3, 0.1, tag, Packing::Bundled, 600).unwrap();
+        let frame = Header::of_frame(3, 0.1, Some(42));
+        let d = packetize(msgs, "/h", frame, tag, Packing::Bundled, 600).unwrap();
         assert!(d.len() > 1);
         for (i, bytes) in d.iter().enumerate() {
             assert!(bytes.len() <= 600);
@@ -389,7 +424,10 @@ mod tests {
                         panic!("header")
                     };
                     let h = Header::parse(h).unwrap();
-                    assert_eq!((h.index, h.part, h.parts), (3, i as u32, d.len() as u32));
+                    assert_eq!(
+                        (h.index, h.part, h.parts, h.stream),
+                        (3, i as u32, d.len() as u32, Some(42))
+                    );
                 }
                 _ => panic!("bundle expected"),
             }
@@ -402,8 +440,7 @@ mod tests {
         let e = packetize(
             vec![m],
             "/h",
-            0,
-            0.0,
+            Header::of_frame(0, 0.0, None),
             NtpTime::IMMEDIATELY,
             Packing::Bundled,
             1472,
@@ -412,8 +449,7 @@ mod tests {
         let e = packetize(
             vec![],
             "/h",
-            1 << 40,
-            0.0,
+            Header::of_frame(1 << 40, 0.0, None),
             NtpTime::IMMEDIATELY,
             Packing::Bundled,
             1472,
