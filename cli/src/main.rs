@@ -3,6 +3,7 @@
 mod batch;
 mod bundle;
 mod convert;
+mod digest;
 mod model_args;
 mod monitor;
 mod output;

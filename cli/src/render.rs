@@ -93,12 +93,11 @@ pub struct EditArgs {
     pub model: ModelArgs,
 }
 
-fn identity(path: &Path) -> ModelIdentity {
-    ModelIdentity {
-        name: path.display().to_string(),
-        version: None,
-        sha256: None,
-    }
+/// The model a recording names: its bundle's path and the digest of every file the bundle
+/// reads ([`crate::digest::model_digest`]).
+pub(crate) struct ModelUsed<'a> {
+    pub path: &'a Path,
+    pub sha256: &'a str,
 }
 
 pub(crate) fn to_recording(
@@ -106,7 +105,7 @@ pub(crate) fn to_recording(
     opts: RenderOptions,
     values: &[f32],
     seed: u64,
-    model: &Path,
+    model: ModelUsed,
     audio: &Path,
 ) -> Result<Recording> {
     let frames = values.len() / synth.layout().len().max(1);
@@ -119,7 +118,11 @@ pub(crate) fn to_recording(
     let layout = synth.layout();
     let mut header = RecordingHeader::new((*layout).clone(), facecast_protocol::FPS as f64);
     header.sample_rate = Some(facecast_protocol::clock::SAMPLE_RATE);
-    header.model = Some(identity(model));
+    header.model = Some(ModelIdentity {
+        name: model.path.display().to_string(),
+        version: None,
+        sha256: Some(model.sha256.to_string()),
+    });
     header.seed = Some(seed);
     header
         .metadata
@@ -191,6 +194,7 @@ pub fn run_render(a: RenderArgs) -> Result<()> {
     let mut files = output::create_all(&outputs, &[("the audio", &a.audio)])?.into_iter();
     let channel: ChannelSelect = a.channel.parse()?;
     let audio = load_for_model(&a.audio, channel)?;
+    let model_sha256 = crate::digest::model_digest(&model)?;
     let opts = a.windows.options()?;
     for k in 0..a.samples {
         let out = files.next().context("one file per output")?;
@@ -204,7 +208,11 @@ pub fn run_render(a: RenderArgs) -> Result<()> {
         let t = std::time::Instant::now();
         let mut bar = progress_bar("render");
         let v = render(&synth, &audio, None, opts, Some(&mut bar))?;
-        let rec = to_recording(&synth, opts, &v, margs.seed, &model, &a.audio)?;
+        let used = ModelUsed {
+            path: &model,
+            sha256: &model_sha256,
+        };
+        let rec = to_recording(&synth, opts, &v, margs.seed, used, &a.audio)?;
         // Rig adapters (FLAME fit, map, blinks, smoothing), fresh per sample.
         let mut chain = a
             .rig
@@ -343,14 +351,12 @@ pub fn run_edit(a: EditArgs) -> Result<()> {
     };
     let mut bar = progress_bar("edit");
     let v = render(&synth, &audio, Some((&values, &keep)), opts, Some(&mut bar))?;
-    let rec = to_recording(
-        &synth,
-        opts,
-        &v,
-        a.model.seed,
-        &a.model.bundle_path()?,
-        &a.audio,
-    )?;
+    let model = a.model.bundle_path()?;
+    let used = ModelUsed {
+        path: &model,
+        sha256: &crate::digest::model_digest(&model)?,
+    };
+    let rec = to_recording(&synth, opts, &v, a.model.seed, used, &a.audio)?;
     save(&rec, out, false)
 }
 

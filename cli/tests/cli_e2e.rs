@@ -68,6 +68,16 @@ fn render_then_edit_keeps_the_kept_frames() {
         }
     }
     assert_ne!(ed.frames()[30].values(), rec.frames()[30].values());
+    // Both name the model by the digest of its files.
+    let digest = |r: &Recording| r.header().model.as_ref().unwrap().sha256.clone().unwrap();
+    let d = digest(&rec);
+    assert!(
+        d.len() == 64
+            && d.bytes()
+                .all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()),
+        "{d}"
+    );
+    assert_eq!(digest(&ed), d);
 }
 
 #[test]

@@ -357,7 +357,7 @@ pub fn run(a: BatchArgs) -> Result<()> {
         .or(bundle.offline_steps.clone())
         .unwrap_or_else(|| "full".into());
     let settings = Settings {
-        model_sha256: worker::model_digest(&model)?,
+        model_sha256: crate::digest::model_digest(&model)?,
         model,
         seed: a.model.seed,
         guidance: a.model.guidance.unwrap_or(bundle.guidance),
@@ -600,7 +600,7 @@ mod tests {
             // Stable: the same name, the same shard, whatever else is listed.
             assert_eq!(Shard::of(n, 3), s);
             // The first 64 bits of the name's SHA-256 (16 hex digits) modulo N.
-            let h = worker::sha256_hex(n.as_bytes());
+            let h = crate::digest::sha256_hex(n.as_bytes());
             assert_eq!(u64::from_str_radix(&h[..16], 16).unwrap() % 3, s);
         }
         assert_eq!(sizes.iter().sum::<usize>(), 300);
