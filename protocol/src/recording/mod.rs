@@ -34,7 +34,7 @@ pub struct ModelIdentity {
     /// Model version or checkpoint tag.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub version: Option<String>,
-    /// Hex SHA-256 of the weights file.
+    /// Hex SHA-256 naming the model's bytes (the CLI's: over every file its bundle reads).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sha256: Option<String>,
 }
