@@ -620,3 +620,31 @@ fn killed_three_times_every_line_is_rendered_once_and_identically() {
     }
     assert_eq!(outputs(&out), reference);
 }
+
+#[test]
+fn a_line_with_its_own_settings_renders_as_a_freshly_loaded_model_would() {
+    let d = scratch("restyle");
+    clips(&d.join("audio"), 1);
+    let lines = "audio,output,seed,guidance,style\n\
+                 audio/line_000.wav,plain,,,\n\
+                 audio/line_000.wav,styled,7,0.5,3\n";
+    let both = d.join("both.csv");
+    std::fs::write(&both, lines).unwrap();
+    // One worker: the second line's seed, guidance and style are set on the model loaded for
+    // the first.
+    let o = batch(&both, &d.join("out"), &["--workers", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Alone, the same line is the first its worker loads a model for.
+    let alone = d.join("alone.csv");
+    std::fs::write(
+        &alone,
+        "audio,output,seed,guidance,style\naudio/line_000.wav,styled,7,0.5,3\n",
+    )
+    .unwrap();
+    let o = batch(&alone, &d.join("fresh"), &["--workers", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let frames = |p: PathBuf| Recording::load(&p).unwrap().frames().to_vec();
+    let styled = frames(d.join("out/styled.json"));
+    assert_eq!(styled, frames(d.join("fresh/styled.json")));
+    assert_ne!(styled, frames(d.join("out/plain.json")));
+}

@@ -108,7 +108,7 @@ impl Outcome {
     }
 }
 
-/// The choices that need a model of their own (steps only change its sampler).
+/// A line's seed, guidance and style (set on the loaded model; steps change its sampler).
 #[derive(Debug, Clone, PartialEq)]
 struct Choice {
     seed: u64,
@@ -146,13 +146,17 @@ impl Worker {
         }
     }
 
-    /// The model for `c` with `steps`: the loaded one (its sampler changed if need be), else a
-    /// fresh load. A model holds its seed, guidance and style, so a line that changes those
-    /// loads its own.
+    /// The model for `c` with `steps`: the loaded one, its style, guidance, seed and sampler
+    /// set to the line's, else (the first line) a fresh load.
     fn model(&mut self, c: Choice, steps: &str) -> Result<&Holistic> {
-        let reuse = matches!(&self.loaded, Some((have, _, _)) if *have == c);
-        if !reuse {
-            self.loaded = None;
+        if let Some((have, _, h)) = self.loaded.as_mut() {
+            if *have != c {
+                // The same weights, other options: nothing to load.
+                h.set_style(c.identity, c.guidance, c.seed)
+                    .context("the line's settings")?;
+                *have = c;
+            }
+        } else {
             let s = &self.settings;
             let args = ModelArgs {
                 model: Some(s.model.clone()),

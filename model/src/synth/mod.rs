@@ -81,6 +81,25 @@ fn diffusion_of(m: &ModelManifest, what: &str) -> Result<(DiffusionConfig, Noise
     Ok((d, noise))
 }
 
+/// A style (identity class) the face model has and a guidance in [`bundle::GUIDANCE_RANGE`].
+fn check_style(unet: &FaceUnet, identity: usize, guidance: f64) -> Result<()> {
+    let styles = unet.config().num_identity_classes;
+    if identity >= styles.max(1) {
+        return Err(Error::InvalidInput(format!(
+            "identity {identity} is outside the model's {styles} styles (0..{})",
+            styles.saturating_sub(1)
+        )));
+    }
+    if !bundle::GUIDANCE_RANGE.contains(&guidance) {
+        return Err(Error::InvalidInput(format!(
+            "guidance {guidance} is outside the accepted {}..={}",
+            bundle::GUIDANCE_RANGE.start(),
+            bundle::GUIDANCE_RANGE.end()
+        )));
+    }
+    Ok(())
+}
+
 impl Holistic {
     /// Loads `holistic.json` and the models it names.
     pub fn load(bundle_path: &Path, opts: SynthOptions) -> Result<Self> {
@@ -182,22 +201,7 @@ impl Holistic {
             Layout::new(groups).map_err(|e| Error::Config(format!("output layout: {e}")))?,
         );
         let mut opts = opts;
-        if opts.identity >= unet.config().num_identity_classes.max(1) {
-            return Err(Error::InvalidInput(format!(
-                "identity {} is outside the model's {} styles (0..{})",
-                opts.identity,
-                unet.config().num_identity_classes,
-                unet.config().num_identity_classes.saturating_sub(1)
-            )));
-        }
-        if !bundle::GUIDANCE_RANGE.contains(&opts.guidance) {
-            return Err(Error::InvalidInput(format!(
-                "guidance {} is outside the accepted {}..={}",
-                opts.guidance,
-                bundle::GUIDANCE_RANGE.start(),
-                bundle::GUIDANCE_RANGE.end()
-            )));
-        }
+        check_style(&unet, opts.identity, opts.guidance)?;
         opts.head = with_head;
         Ok(Self {
             face: Face {
@@ -257,6 +261,17 @@ impl Holistic {
     /// Channels of the denoisers' audio features.
     pub fn feature_dim(&self) -> usize {
         self.face.unet.config().ch
+    }
+
+    /// Changes the speaking style, guidance and seed without loading the model again (what
+    /// [`Holistic::load`] takes in [`SynthOptions`]); out-of-range values are refused as there,
+    /// and nothing changes then.
+    pub fn set_style(&mut self, identity: usize, guidance: f64, seed: u64) -> Result<()> {
+        check_style(&self.face.unet, identity, guidance)?;
+        self.opts.identity = identity;
+        self.opts.guidance = guidance;
+        self.opts.seed = seed;
+        Ok(())
     }
 
     /// Changes the sampler (adaptation: fewer steps). Both models get the same schedule.
