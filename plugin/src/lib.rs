@@ -6,6 +6,7 @@
 //! allocates, locks, logs or waits: when the ring is full it drops samples and counts them.
 
 mod delay;
+pub mod editor;
 mod log;
 pub mod model;
 pub mod params;
@@ -165,12 +166,19 @@ impl Plugin for Facecast {
         },
     ];
 
-    type Editor = ();
+    type Editor = editor::FacecastEditor;
     type SysExMessage = ();
     type BackgroundTask = ();
 
     fn params(&self) -> Arc<dyn Params> {
         self.params.clone()
+    }
+
+    fn editor(&mut self, _: AsyncExecutor<Self>) -> Option<Self::Editor> {
+        Some(editor::FacecastEditor::new(
+            self.params.clone(),
+            self.shared.clone(),
+        ))
     }
 
     fn activate(

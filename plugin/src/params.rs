@@ -4,7 +4,10 @@ use std::sync::{Arc, Mutex};
 
 use facecast_engine::Preset;
 use facecast_protocol::osc::Profile;
+use nice_plug::editor::dpi::LogicalSize;
+use nice_plug::params::persist::PersistentField;
 use nice_plug::prelude::*;
+use nice_plug_egui::EguiEditorState;
 
 /// The "Diffusion steps" value that means the preset's count.
 pub const PRESET_STEPS: i32 = 1;
@@ -93,6 +96,88 @@ impl TextSettings {
     }
 }
 
+/// The plugin window's size (logical points) and zoom when the project was saved.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct WindowSize {
+    pub width: f32,
+    pub height: f32,
+    pub zoom: f32,
+}
+
+impl WindowSize {
+    /// The size a new instance opens its window at: every setting and the status fit.
+    pub const DEFAULT: WindowSize = WindowSize {
+        width: 900.0,
+        height: 660.0,
+        zoom: 1.0,
+    };
+    /// The smallest the window may be made.
+    pub const MIN: WindowSize = WindowSize {
+        width: 400.0,
+        height: 300.0,
+        zoom: 1.0,
+    };
+}
+
+/// The window's egui state, saved with the project as a [`WindowSize`].
+///
+/// nice-plug-egui's `EguiEditorState` tracks the size while the window is open but cannot be
+/// changed afterwards, so loading a state puts a new one in its place; the editor takes the one
+/// here each time it opens a window.
+#[derive(Debug)]
+pub struct EditorState(Mutex<Arc<EguiEditorState>>);
+
+impl EditorState {
+    pub fn new(size: WindowSize) -> Self {
+        let logical = LogicalSize::new(size.width, size.height);
+        Self(Mutex::new(EguiEditorState::from_size(logical, size.zoom)))
+    }
+
+    /// The state the next window opens with (and resizes).
+    pub fn egui(&self) -> Arc<EguiEditorState> {
+        match self.0.lock() {
+            Ok(s) => s.clone(),
+            Err(p) => p.into_inner().clone(),
+        }
+    }
+
+    /// The size now: the open window's, else the last one's, else the one loaded.
+    pub fn size(&self) -> WindowSize {
+        let s = self.egui();
+        let logical = s.logical_size();
+        WindowSize {
+            width: logical.width,
+            height: logical.height,
+            zoom: s.user_scale_factor(),
+        }
+    }
+}
+
+impl PersistentField<'_, WindowSize> for EditorState {
+    fn set(&self, size: WindowSize) {
+        // A corrupt or hand-edited state must not open a window of no size.
+        let (d, min) = (WindowSize::DEFAULT, WindowSize::MIN);
+        let valid = |x: f32, min: f32, d: f32| if x.is_finite() && x >= min { x } else { d };
+        let size = WindowSize {
+            width: valid(size.width, min.width, d.width),
+            height: valid(size.height, min.height, d.height),
+            zoom: valid(size.zoom, 0.25, d.zoom),
+        };
+        let new = Self::new(size).egui();
+        match self.0.lock() {
+            Ok(mut s) => *s = new,
+            Err(p) => *p.into_inner() = new,
+        }
+    }
+
+    fn map<F, R>(&self, f: F) -> R
+    where
+        F: Fn(&WindowSize) -> R,
+    {
+        f(&self.size())
+    }
+}
+
 #[derive(Params)]
 pub struct FacecastParams {
     /// Stream animation (audio always passes through).
@@ -139,6 +224,9 @@ pub struct FacecastParams {
     /// The engine's last error (model load, OSC destination), for the user; empty when fine.
     #[persist = "error"]
     pub error: Mutex<String>,
+    /// The plugin window's size.
+    #[persist = "editor-state"]
+    pub editor_state: EditorState,
 }
 
 impl Default for FacecastParams {
@@ -201,6 +289,7 @@ impl FacecastParams {
             .with_unit(" ×"),
             text: Mutex::new(text),
             error: Mutex::new(String::new()),
+            editor_state: EditorState::new(WindowSize::DEFAULT),
         }
     }
 

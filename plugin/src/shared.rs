@@ -25,10 +25,22 @@ pub struct Shared {
     pub lost_controls: AtomicU64,
     /// Frames handed to the OSC sender.
     pub frames_sent: AtomicU64,
+    /// Frames the OS refused to send, or that a receiver's host answered with "port
+    /// unreachable" (nothing listens there): the sender's figure, for the window.
+    pub frames_failed: AtomicU64,
     /// 16 kHz samples skipped in real time when the engine fell more than a few seconds behind.
     pub skipped_samples: AtomicU64,
+    /// What the engine did to keep up (fewer steps, longer hops), counted.
+    pub adaptations: AtomicU64,
     /// The latency `process` applies and reports now (samples), for the time tags.
     pub latency: AtomicU32,
+    /// The host's sample rate of the running activation (Hz, rounded; 0 before the first), to
+    /// show the latency in milliseconds.
+    pub sample_rate: AtomicU32,
+    /// The engine's real-time factor over the last second or so of audio (compute time / audio
+    /// time; below 1 keeps up), as `f32` bits; NaN when no audio came lately. See
+    /// [`Shared::real_time_factor`].
+    real_time_factor: AtomicU32,
     /// Test hook: the ingest thread stops reading the ring while set (a stalled worker).
     pub pause_ingest: AtomicBool,
 }
@@ -45,5 +57,17 @@ impl Shared {
 
     pub(crate) fn set_state(&self, s: EngineState) {
         self.state.store(s as u8, Ordering::Release);
+    }
+
+    /// The engine's recent real-time factor, `None` before any audio or when none came lately.
+    pub fn real_time_factor(&self) -> Option<f32> {
+        let f = f32::from_bits(self.real_time_factor.load(Ordering::Relaxed));
+        // 0 bits (the default) is "not measured yet" too: a real factor is never exactly 0.
+        (f.is_finite() && f > 0.0).then_some(f)
+    }
+
+    pub(crate) fn set_real_time_factor(&self, f: Option<f32>) {
+        let bits = f.unwrap_or(f32::NAN).to_bits();
+        self.real_time_factor.store(bits, Ordering::Relaxed);
     }
 }

@@ -6,14 +6,17 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 use facecast_engine::rig::blinks::BlinkConfig;
 use facecast_engine::rig::retarget::{map_from_spec, names_for_map};
 use facecast_engine::rig::smoothing::SmoothingConfig;
 use facecast_engine::rig::RigConfig;
 use facecast_engine::run::{self, Controller, Runner, Shaping, StreamOptions};
+use facecast_engine::sink::osc::SendCounters;
 use facecast_engine::sink::{OscDestination, OscSender, SendMode};
 use facecast_engine::source::host::{Control, HostLink, HostSetup, HostSource};
+use facecast_engine::source::Source;
 use facecast_engine::{Error, Preset, Scheduler, WindowModel, WindowPlan};
 use facecast_model::synth::streaming::StreamingSynth;
 use facecast_protocol::osc::{OscConfig, Profile, ProfileOptions};
@@ -25,6 +28,10 @@ use crate::shared::{EngineState, Shared};
 
 /// In real time, the engine may trail the audio by this much before it skips ahead.
 const MAX_BACKLOG_S: f64 = 4.0;
+/// The window's real-time factor is measured over this much audio...
+const RTF_AUDIO_S: f64 = 1.0;
+/// ...and forgotten when no audio came for this long (stopped transport, deactivated).
+const RTF_STALE: Duration = Duration::from_secs(2);
 
 /// The running engine thread of one activation. Dropping the ring's producers (deactivate) lets
 /// it finish the queued audio; [`Worker::abort`] stops it at the next event.
@@ -42,6 +49,9 @@ impl Worker {
         params: Arc<FacecastParams>,
         shared: Arc<Shared>,
     ) -> std::io::Result<Self> {
+        shared
+            .sample_rate
+            .store(setup.sample_rate, Ordering::Relaxed);
         let source = HostSource::start(setup, audio, controls, shared.clone())?;
         let abort = source.abort_handle();
         let engine = {
@@ -110,14 +120,18 @@ fn engine(
     if let Err(e) = run::run(&mut runner, &mut source, abort, &mut control) {
         log::error(&format!("facecast: engine: {e}"));
     }
-    control.count(&runner);
+    control.count(&runner, &source);
+    shared.set_real_time_factor(None);
     // Everything queued was handled (or we were told to stop): send what is still waiting.
     let (_, parts) = runner.finish(&source);
     if let Some(e) = parts.error {
         log::error(&format!("facecast: {e}"));
     }
     if let Some(o) = parts.osc {
-        match o.finish() {
+        let counters = o.counters();
+        let finished = o.finish();
+        control.count_failed(&counters);
+        match finished {
             Ok(r) if r.frames_dropped > 0 || r.send_errors > 0 => log::warn(&format!(
                 "facecast: OSC: {} frames dropped, {} send errors{}",
                 r.frames_dropped,
@@ -185,6 +199,19 @@ struct PluginControl {
     rig_error: String,
     adaptations_seen: usize,
     frames_seen: u64,
+    /// The running sender's counters, and its failed frames already added to the shared figure.
+    send_counters: Option<Arc<SendCounters>>,
+    failed_seen: u64,
+    rtf: RtfMeter,
+}
+
+/// Measures the engine's real-time factor: the model's compute time over the audio it was given.
+struct RtfMeter {
+    /// Compute time and audio seconds where the measurement under way began.
+    compute_from: Duration,
+    audio_from: f64,
+    /// When audio last came.
+    audio_at: Instant,
 }
 
 impl PluginControl {
@@ -201,6 +228,13 @@ impl PluginControl {
             rig_error: String::new(),
             adaptations_seen: 0,
             frames_seen: 0,
+            send_counters: None,
+            failed_seen: 0,
+            rtf: RtfMeter {
+                compute_from: Duration::ZERO,
+                audio_from: 0.0,
+                audio_at: Instant::now(),
+            },
         }
     }
 
@@ -213,17 +247,61 @@ impl PluginControl {
         self.params.set_error(&e.join("; "));
     }
 
-    /// Frames sent and adaptations since the last look, for the counters and the host's log.
-    fn count(&mut self, runner: &Runner<StreamingSynth>) {
+    /// Frames sent, frames that failed, adaptations and the real-time factor since the last look,
+    /// for the counters, the window and the host's log.
+    fn count(&mut self, runner: &Runner<StreamingSynth>, source: &HostSource) {
         let frames = runner.frames();
         self.shared
             .frames_sent
             .fetch_add(frames - self.frames_seen, Ordering::Relaxed);
         self.frames_seen = frames;
-        for a in &runner.adaptations()[self.adaptations_seen..] {
+        if let Some(c) = self.send_counters.clone() {
+            self.count_failed(&c);
+        }
+        let adaptations = &runner.adaptations()[self.adaptations_seen..];
+        for a in adaptations {
             log::warn(&format!("facecast: the engine fell behind: {}", a.action));
         }
+        self.shared
+            .adaptations
+            .fetch_add(adaptations.len() as u64, Ordering::Relaxed);
         self.adaptations_seen = runner.adaptations().len();
+        self.measure_rtf(runner, source);
+    }
+
+    /// Adds the frames `counters` failed since the last look to the shared figure.
+    fn count_failed(&mut self, counters: &SendCounters) {
+        let failed = counters.frames_failed.load(Ordering::Relaxed);
+        self.shared
+            .frames_failed
+            .fetch_add(failed.saturating_sub(self.failed_seen), Ordering::Relaxed);
+        self.failed_seen = failed;
+    }
+
+    /// The real-time factor over the last [`RTF_AUDIO_S`] of audio, for the window.
+    fn measure_rtf(&mut self, runner: &Runner<StreamingSynth>, source: &HostSource) {
+        let m = &mut self.rtf;
+        let compute = runner.compute_time();
+        let audio_s = source.stats().audio_s;
+        let audio = audio_s - m.audio_from;
+        if audio > 0.0 {
+            m.audio_at = Instant::now();
+        }
+        let restart = if audio >= RTF_AUDIO_S {
+            let busy = compute.saturating_sub(m.compute_from);
+            self.shared
+                .set_real_time_factor(Some((busy.as_secs_f64() / audio) as f32));
+            true
+        } else if m.audio_at.elapsed() > RTF_STALE {
+            self.shared.set_real_time_factor(None);
+            true
+        } else {
+            false
+        };
+        if restart {
+            m.compute_from = compute;
+            m.audio_from = audio_s;
+        }
     }
 
     /// Reloads the model when its settings changed.
@@ -312,6 +390,9 @@ impl PluginControl {
         }
         // The old sender sends what it has queued before the new one starts.
         drop(runner.set_osc(None));
+        if let Some(c) = self.send_counters.take() {
+            self.count_failed(&c);
+        }
         let target = format!("{}:{}", osc.host.trim(), osc.port);
         let map = Some(osc.map.trim()).filter(|m| !m.is_empty());
         let dest = match osc.profile {
@@ -327,6 +408,9 @@ impl PluginControl {
         };
         match dest.and_then(|d| OscSender::start(vec![d], SendMode::Paced)) {
             Ok(s) => {
+                // The window reads the sender's failures (an unreachable receiver) from these.
+                self.send_counters = Some(s.counters());
+                self.failed_seen = 0;
                 runner.set_osc(Some(s));
                 self.osc_error.clear();
             }
@@ -366,7 +450,7 @@ impl PluginControl {
 
 impl Controller<StreamingSynth, HostSource> for PluginControl {
     fn refresh(&mut self, runner: &mut Runner<StreamingSynth>, source: &mut HostSource) {
-        self.count(runner);
+        self.count(runner, source);
         // Once deactivated, only the queued audio is left to finish, with the settings it was
         // played with (an offline render can end before the model is even loaded).
         if !(source.is_disconnected() && self.model_settings.is_some()) {

@@ -335,6 +335,12 @@ impl<M: WindowModel> Runner<M> {
         self.out.frames
     }
 
+    /// Time spent in the model so far (pushing audio and flushing): with the input's audio
+    /// seconds, the real-time factor.
+    pub fn compute_time(&self) -> Duration {
+        self.compute
+    }
+
     /// What the engine did to keep up so far.
     pub fn adaptations(&self) -> &[Adaptation] {
         &self.stats.adaptations
