@@ -490,6 +490,14 @@ fn model(ui: &mut Ui, params: &FacecastParams, setter: &ParamSetter, view: &mut 
             ui,
             setter,
             view,
+            "style",
+            &params.style,
+            "Speaking style (the face model's identity class); \"model's\" = the model's default",
+        );
+        slider(
+            ui,
+            setter,
+            view,
             "seed",
             &params.seed,
             "Seed of the diffusion noise",

@@ -37,6 +37,11 @@ pub const RING_SECONDS: f32 = 4.0;
 /// faster than real time: a busy machine that leaves the ingest thread waiting for a few
 /// milliseconds must not cost samples.
 pub const OFFLINE_RING_SECONDS: f32 = 30.0;
+/// How long unloading the plugin waits for the engine to animate the audio it was already given:
+/// after an offline render (a headless export that unloads the plugin as soon as the host is
+/// done) that can be many seconds of queued audio. Past this the engine is stopped and the
+/// frames still owed are lost, with a log line that says so.
+pub const UNLOAD_WAIT: std::time::Duration = std::time::Duration::from_secs(300);
 /// In real time, anchor the time tags to the wall clock this often (seconds of audio).
 const ANCHOR_EVERY_S: f32 = 0.25;
 /// Control slots kept free for the messages that matter (restart, end, gap) over anchors.
@@ -137,10 +142,32 @@ impl Facecast {
 
 impl Drop for Facecast {
     fn drop(&mut self) {
+        // Dropping the producers ends every stream: the workers animate the audio they hold and
+        // send its frames (a bounce's last seconds may still be queued when the host unloads).
         self.rt = None;
+        let workers: Vec<Worker> = self
+            .worker
+            .take()
+            .into_iter()
+            .chain(self.retired.drain(..))
+            .collect();
+        let start = std::time::Instant::now();
+        if workers.iter().any(|w| !w.is_finished()) {
+            log::info("facecast: unloading: sending the frames for the audio already played");
+        }
+        while workers.iter().any(|w| !w.is_finished()) && start.elapsed() < UNLOAD_WAIT {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
         // The library may be unloaded right after: no thread may outlive the instance.
-        for w in self.worker.take().into_iter().chain(self.retired.drain(..)) {
-            w.abort();
+        for w in workers {
+            if !w.is_finished() {
+                log::warn(&format!(
+                    "facecast: unloading: the engine had not finished after {} s; the frames for \
+                     the rest of the audio were not sent",
+                    UNLOAD_WAIT.as_secs()
+                ));
+                w.abort();
+            }
             w.join();
         }
     }

@@ -46,6 +46,8 @@ pub struct ModelSettings {
     pub steps: usize,
     pub guidance: f64,
     pub seed: u64,
+    /// Speaking style (identity class); `None`: the bundle's.
+    pub style: Option<usize>,
     /// Encoder and face projections in bfloat16 on AMX tiles (ignored, with a log line, where
     /// the CPU has no AMX).
     pub bf16: bool,
@@ -63,6 +65,7 @@ impl ModelSettings {
             },
             guidance: guidance as f64,
             seed: seed.max(0) as u64,
+            style: None,
             bf16: false,
         }
     }
@@ -138,7 +141,7 @@ fn load_from(path: &Path, s: &ModelSettings) -> facecast_model::Result<Streaming
         sampling: Sampling::respaced(s.steps),
         guidance: s.guidance,
         seed: s.seed,
-        identity: bundle.identity,
+        identity: s.style.unwrap_or(bundle.identity),
         head: true,
     };
     let mut synth = Holistic::load(path, opts)?;
@@ -169,6 +172,22 @@ mod tests {
         let m = load(&s).unwrap();
         use facecast_engine::WindowModel;
         assert!(!m.layout().is_empty());
+    }
+
+    #[test]
+    fn every_style_of_the_parameter_loads_with_the_built_in_model() {
+        let at = |style| ModelSettings {
+            style,
+            ..ModelSettings::new(String::new(), Preset::LowLatency, 0, 1.0, 3)
+        };
+        for style in [None, Some(0), Some(crate::params::MAX_STYLE as usize)] {
+            assert!(load(&at(style)).is_ok(), "{style:?}");
+        }
+        // One past the range: the model says how many it has.
+        let e = load(&at(Some(crate::params::MAX_STYLE as usize + 1)))
+            .err()
+            .unwrap();
+        assert!(e.contains("outside the model's 8 styles"), "{e}");
     }
 
     #[test]

@@ -11,6 +11,11 @@ use nice_plug_egui::EguiEditorState;
 
 /// The "Diffusion steps" value that means the preset's count.
 pub const PRESET_STEPS: i32 = 1;
+/// The "Style" value that means the model's own default (its bundle's `identity`).
+pub const MODEL_STYLE: i32 = -1;
+/// The highest style: the default model has 8 (0–7), as the official VOCASET-trained ones do. A
+/// model with fewer refuses a style it lacks, with an error naming its count.
+pub const MAX_STYLE: i32 = 7;
 
 /// OSC dialect, as the host shows it.
 #[derive(Enum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -197,6 +202,10 @@ pub struct FacecastParams {
     pub steps: IntParam,
     #[id = "guidance"]
     pub guidance: FloatParam,
+    /// Speaking style (the face model's identity class, as `--identity`); [`MODEL_STYLE`] = the
+    /// model's default.
+    #[id = "style"]
+    pub style: IntParam,
     #[id = "seed"]
     pub seed: IntParam,
     /// Head motion; off holds the head still (applied to the frames sent, so it can be automated).
@@ -272,6 +281,26 @@ impl FacecastParams {
                 FloatRange::Linear { min: 0.0, max: 2.0 },
             )
             .with_step_size(0.01)
+            .non_automatable(),
+            style: IntParam::new(
+                "Style",
+                MODEL_STYLE,
+                IntRange::Linear {
+                    min: MODEL_STYLE,
+                    max: MAX_STYLE,
+                },
+            )
+            .with_value_to_string(Arc::new(|v| {
+                if v <= MODEL_STYLE {
+                    "model's".to_string()
+                } else {
+                    v.to_string()
+                }
+            }))
+            .with_string_to_value(Arc::new(|s| match s.trim() {
+                "model's" => Some(MODEL_STYLE),
+                t => t.parse().ok(),
+            }))
             .non_automatable(),
             seed: IntParam::new("Seed", 10, IntRange::Linear { min: 0, max: 9999 })
                 .non_automatable(),

@@ -309,6 +309,7 @@ impl PluginControl {
         let p = &self.params;
         let wanted = ModelSettings {
             bf16: p.bf16.value(),
+            style: usize::try_from(p.style.value()).ok(),
             ..ModelSettings::new(
                 p.text().model_path,
                 preset,

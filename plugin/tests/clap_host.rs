@@ -68,7 +68,8 @@ fn clap_descriptor_ports_params_latency_and_state() {
             "Profile",
             "Seed",
             "Send only while playing",
-            "Smoothing"
+            "Smoothing",
+            "Style"
         ]
     );
     // Every value of the steps range loads: "preset", then 2 (the fewest a diffusion takes) to
@@ -283,6 +284,9 @@ fn clap_long_bounce_in_real_time_mode_sends_every_frame() {
     let speech = long_speech(rate, 60.0);
     let input = stereo(&speech);
     run(&mut p, rate, 1024, &input, &|at| Some(at as i64));
+    // Unloaded as soon as the render is done, as a headless export does (Ardour's
+    // `ardour7-export`): the engine is still working through the queued audio.
+    drop(p);
     let want = frames_for(speech.len(), rate) as usize;
     let frames = rx.wait_for(want, Duration::from_secs(120));
     assert_eq!(

@@ -326,8 +326,8 @@ fn vst3_class_buses_params_latency_and_state() {
     }
     let mut names: Vec<&str> = p.params.keys().map(|s| s.as_str()).collect();
     names.sort();
-    assert_eq!(names.len(), 14, "{names:?}");
-    assert!(names.contains(&"Preset") && names.contains(&"OSC port"));
+    assert_eq!(names.len(), 15, "{names:?}");
+    assert!(names.contains(&"Preset") && names.contains(&"OSC port") && names.contains(&"Style"));
     assert!(names.contains(&"Precision bf16 (AMX)"));
     // The rig chain's switches.
     assert!(["Blinks", "Gaze", "Smoothing"]
@@ -423,6 +423,8 @@ fn vst3_long_export_with_offline_only_in_process_sends_every_frame() {
     p.setup(rate, 1024, false);
     p.process(rate, 1024, true, &input);
     p.stop();
+    // Unloaded as soon as the render is done, as `ardour7-export` does.
+    drop(p);
     let want = frames_for(input[0].len(), rate) as usize;
     let frames = rx.wait_for(want, Duration::from_secs(120));
     assert_eq!(
