@@ -18,6 +18,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use facecast_engine::audio::{read_audio, resample_offline, to_mono, ChannelSelect};
+use facecast_plugin::params::{load_plugin_state, plugin_state};
 use facecast_plugin::{EngineState, Facecast, FacecastParams};
 use nice_plug::context::gui::GuiContext;
 use nice_plug::context::process::SendEventError;
@@ -27,8 +28,11 @@ use nice_plug::prelude::*;
 const RATE: f32 = 48_000.0;
 const BLOCK: usize = 480;
 
-/// The host side of the window: parameter changes set the values, as a host's wrapper does.
-struct Host;
+/// The host side of the window: parameter changes set the values, and the state is read and
+/// loaded, as a host's wrapper does.
+struct Host {
+    params: Arc<FacecastParams>,
+}
 
 impl GuiContextInner for Host {
     fn plugin_api(&self) -> PluginApi {
@@ -41,10 +45,10 @@ impl GuiContextInner for Host {
     }
     unsafe fn raw_end_set_parameter(&self, _param: ParamPtr) {}
     fn get_state(&self) -> PluginState {
-        unimplemented!("the window saves no state")
+        plugin_state(&self.params)
     }
-    fn set_state(&self, _state: PluginState) {
-        unimplemented!("the window loads no state")
+    fn set_state(&self, state: PluginState) {
+        load_plugin_state(&self.params, &state);
     }
     fn request_restart(&self) {}
 }
@@ -187,6 +191,9 @@ fn main() {
             return;
         }
     });
+    let host = Host {
+        params: plugin.facecast_params().clone(),
+    };
     let executor = AsyncExecutor::new(Arc::new(|_| ()), Arc::new(|_| ()));
     let editor = plugin.editor(executor).expect("the plugin has a window");
     std::thread::spawn(move || play(plugin));
@@ -198,7 +205,7 @@ fn main() {
     }
 
     // No parent: a top-level window, run here until it is closed (nice-plug's standalone way).
-    let gui = GuiContext::new(Arc::new(Host));
+    let gui = GuiContext::new(Arc::new(host));
     let SpawnedEditor { handle, window } = editor
         .spawn(None, false, None, gui, None)
         .expect("open the window");

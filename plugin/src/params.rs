@@ -6,6 +6,7 @@ use facecast_engine::Preset;
 use facecast_protocol::osc::Profile;
 use nice_plug::editor::dpi::LogicalSize;
 use nice_plug::params::persist::PersistentField;
+use nice_plug::plugin::ParamValue;
 use nice_plug::prelude::*;
 use nice_plug_egui::EguiEditorState;
 
@@ -244,6 +245,49 @@ impl Default for FacecastParams {
     }
 }
 
+/// The parameters and persisted fields as a [`PluginState`], in the form nice-plug's wrappers save
+/// (plain values by id, enums by index), for hosts of the window that have no wrapper: the
+/// example window and the tests.
+pub fn plugin_state(params: &FacecastParams) -> PluginState {
+    let values = params
+        .param_map()
+        .into_iter()
+        .map(|(id, ptr, _)| {
+            // SAFETY: a parameter of `params`, alive for this call.
+            let plain = unsafe { ptr.unmodulated_plain_value() };
+            let value = match ptr {
+                ParamPtr::FloatParam(_) => ParamValue::F32(plain),
+                ParamPtr::BoolParam(_) => ParamValue::Bool(plain >= 0.5),
+                ParamPtr::IntParam(_) | ParamPtr::EnumParam(_) => {
+                    ParamValue::I32(plain.round() as i32)
+                }
+            };
+            (id, value)
+        })
+        .collect();
+    PluginState {
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        params: values,
+        fields: params.serialize_fields(),
+    }
+}
+
+/// Loads a [`plugin_state`] (or a wrapper's) into `params`; unknown ids and values of another
+/// type are ignored, as nice-plug's wrappers ignore them.
+pub fn load_plugin_state(params: &FacecastParams, state: &PluginState) {
+    for (id, ptr, _) in params.param_map() {
+        let plain = match (ptr, state.params.get(&id)) {
+            (ParamPtr::FloatParam(_), Some(ParamValue::F32(v))) => *v,
+            (ParamPtr::BoolParam(_), Some(ParamValue::Bool(b))) => f32::from(u8::from(*b)),
+            (ParamPtr::IntParam(_) | ParamPtr::EnumParam(_), Some(ParamValue::I32(v))) => *v as f32,
+            _ => continue,
+        };
+        // SAFETY: a parameter of `params`, alive for this call.
+        unsafe { ptr._internal_set_normalized_value(ptr.preview_normalized(plain)) };
+    }
+    params.deserialize_fields(&state.fields);
+}
+
 impl FacecastParams {
     pub fn with_text(text: TextSettings) -> Self {
         Self {
@@ -351,5 +395,34 @@ impl FacecastParams {
             Ok(_) => {}
             Err(p) => *p.into_inner() = e.to_string(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_state_round_trips_every_kind_of_parameter_and_the_text() {
+        let a = FacecastParams::default();
+        let set = |p: ParamPtr, plain: f32| unsafe {
+            p._internal_set_normalized_value(p.preview_normalized(plain));
+        };
+        set(a.osc_port.as_ptr(), 39539.0);
+        set(a.style.as_ptr(), 5.0);
+        set(a.guidance.as_ptr(), 0.35);
+        set(a.enable.as_ptr(), 0.0);
+        set(a.profile.as_ptr(), 2.0);
+        a.text.lock().unwrap().character = "ada".into();
+        let state = plugin_state(&a);
+        let b = FacecastParams::default();
+        load_plugin_state(&b, &state);
+        assert_eq!(b.osc_port.value(), 39539);
+        assert_eq!(b.style.value(), 5);
+        assert!((b.guidance.value() - 0.35).abs() < 1e-6);
+        assert!(!b.enable.value());
+        assert_eq!(b.profile.value(), a.profile.value());
+        assert_ne!(b.profile.value(), FacecastParams::default().profile.value());
+        assert_eq!(b.text().character, "ada");
     }
 }

@@ -57,11 +57,13 @@ impl GuiContextInner for Host {
     unsafe fn raw_end_set_parameter(&self, param: ParamPtr) {
         self.note("end", param);
     }
+    // The window changes parameters through gestures only; asking the host for the whole state
+    // would be a mistake these tests should catch.
     fn get_state(&self) -> PluginState {
-        unimplemented!("the window does not save states")
+        panic!("the window asked the host for the plugin's state")
     }
     fn set_state(&self, _state: PluginState) {
-        unimplemented!("the window does not load states")
+        panic!("the window asked the host to load a state")
     }
     fn request_restart(&self) {}
 }
