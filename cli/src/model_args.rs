@@ -37,6 +37,11 @@ pub struct ModelArgs {
     /// Leave the head still (no head model).
     #[arg(long)]
     pub no_head: bool,
+    /// Gain on the head's rotations, 0 to 4: 0 holds the head still, 1 moves it as the model
+    /// does, 2 twice as far (characters differ in how much they move). Applied to the frames
+    /// written or sent, after the model: a stream's in-painted context stays the model's own.
+    #[arg(long, default_value_t = 1.0, value_parser = parse_head_gain)]
+    pub head_gain: f32,
     /// Arithmetic of the audio encoder and the face model's motion projections: `f32` (exact),
     /// or `bf16`: weights and activations rounded to bfloat16 and multiplied on Intel AMX tiles
     /// (sums in f32), for faster streaming of large models; features within about 1 % RMS.
@@ -71,6 +76,13 @@ fn parse_identity(s: &str) -> std::result::Result<usize, String> {
     } else {
         Err(format!("{v} is outside the accepted 0..={MAX_IDENTITY}"))
     }
+}
+
+/// The accepted `--head-gain` values.
+pub const HEAD_GAIN_RANGE: std::ops::RangeInclusive<f64> = 0.0..=4.0;
+
+fn parse_head_gain(s: &str) -> std::result::Result<f32, String> {
+    in_range(s, HEAD_GAIN_RANGE).map(|v| v as f32)
 }
 
 fn parse_eta(s: &str) -> std::result::Result<f64, String> {

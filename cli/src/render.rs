@@ -105,6 +105,7 @@ pub(crate) fn to_recording(
     opts: RenderOptions,
     values: &[f32],
     seed: u64,
+    head_gain: f32,
     model: ModelUsed,
     audio: &Path,
 ) -> Result<Recording> {
@@ -138,8 +139,9 @@ pub(crate) fn to_recording(
             facecast_protocol::frame_time(i as u64),
             row.to_vec(),
         )?;
-        // As the streaming engine's output: ARKit weights in [0, 1].
+        // As the streaming engine's output: ARKit weights in [0, 1], the head's gain applied.
         f.clamp_arkit();
+        f.scale_head(head_gain);
         rec.push(f)?;
     }
     Ok(rec)
@@ -212,7 +214,15 @@ pub fn run_render(a: RenderArgs) -> Result<()> {
             path: &model,
             sha256: &model_sha256,
         };
-        let rec = to_recording(&synth, opts, &v, margs.seed, used, &a.audio)?;
+        let rec = to_recording(
+            &synth,
+            opts,
+            &v,
+            margs.seed,
+            margs.head_gain,
+            used,
+            &a.audio,
+        )?;
         // Rig adapters (FLAME fit, map, blinks, smoothing), fresh per sample.
         let mut chain = a
             .rig
@@ -356,7 +366,15 @@ pub fn run_edit(a: EditArgs) -> Result<()> {
         path: &model,
         sha256: &crate::digest::model_digest(&model)?,
     };
-    let rec = to_recording(&synth, opts, &v, a.model.seed, used, &a.audio)?;
+    let rec = to_recording(
+        &synth,
+        opts,
+        &v,
+        a.model.seed,
+        a.model.head_gain,
+        used,
+        &a.audio,
+    )?;
     save(&rec, out, false)
 }
 

@@ -11,7 +11,9 @@ use clap::Args;
 use facecast_engine::audio::live::{self, LiveOptions};
 use facecast_engine::audio::{read_audio, to_mono, ChannelSelect};
 use facecast_engine::rig::retarget::names_for_map;
-use facecast_engine::run::{self, add_send_report, Fixed, Runner, StreamOptions, StreamStats};
+use facecast_engine::run::{
+    self, add_send_report, Fixed, Runner, Shaping, StreamOptions, StreamStats,
+};
 use facecast_engine::sink::{OscDestination, OscSender, Recorder, SendMode};
 use facecast_engine::source::file::FileSource;
 use facecast_engine::source::ring::RingSource;
@@ -293,6 +295,10 @@ fn run_engine<S: Source>(
         ..StreamOptions::default()
     };
     let mut runner = Runner::new(Some(sched), opts);
+    runner.set_shaping(Shaping {
+        head_gain: m.head_gain,
+        ..Shaping::default()
+    });
     // Rig adapters between the models and the sinks (none unless asked for).
     runner.set_rig(o.rig.config(Some(&m.bundle_path()?), m.seed)?)?;
     let layout = runner

@@ -4,13 +4,14 @@
 mod common;
 
 use std::net::UdpSocket;
+use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
 use common::{facecast, model_dir};
 
 use facecast_protocol::osc::{Decoder, OscConfig};
-use facecast_protocol::Recording;
+use facecast_protocol::{GroupKind, Recording};
 
 #[test]
 fn render_then_edit_keeps_the_kept_frames() {
@@ -126,6 +127,84 @@ fn render_cuts_long_clips_into_the_windows_asked_for() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("--window 1"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
+}
+
+/// `--head-gain` scales the head's rotations alone, offline and streamed, and nothing else.
+#[test]
+fn head_gain_scales_the_neck_and_leaves_the_face() {
+    let (bundle, wav) = model_dir("head-gain");
+    let dir = bundle.parent().unwrap();
+    let (b, w) = (bundle.to_str().unwrap(), wav.to_str().unwrap());
+    let neck_and_rest = |p: &Path| {
+        let rec = Recording::load(p).unwrap();
+        let n = rec.layout().range(GroupKind::Neck).unwrap();
+        let necks: Vec<Vec<f32>> = rec
+            .frames()
+            .iter()
+            .map(|f| f.values()[n.clone()].to_vec())
+            .collect();
+        let rest: Vec<Vec<f32>> = rec
+            .frames()
+            .iter()
+            .map(|f| {
+                let v = f.values();
+                v[..n.start].iter().chain(&v[n.end..]).copied().collect()
+            })
+            .collect();
+        (necks, rest)
+    };
+    for command in ["render", "stream"] {
+        let mut runs = Vec::new();
+        for gain in ["1", "0.5", "0"] {
+            let out = dir.join(format!("{command}-{gain}.json"));
+            let o = out.to_str().unwrap();
+            let mut args = vec![command, w, "--model", b, "--head-gain", gain];
+            if command == "render" {
+                args.extend(["-o", o]);
+            } else {
+                args.extend(["--fast", "--quiet", "--to", "127.0.0.1:9", "--record", o]);
+            }
+            let _ = Command::new(env!("CARGO_BIN_EXE_facecast"))
+                .args(&args)
+                .output()
+                .unwrap();
+            runs.push(neck_and_rest(&out));
+        }
+        let (one, half, zero) = (&runs[0], &runs[1], &runs[2]);
+        assert!(
+            one.0.iter().flatten().any(|v| v.abs() > 1e-4),
+            "{command}: a head that moves"
+        );
+        for (f, (a, h)) in one.0.iter().zip(&half.0).enumerate() {
+            for (x, y) in a.iter().zip(h) {
+                assert_eq!(*y, x * 0.5, "{command} frame {f}");
+            }
+        }
+        assert!(
+            zero.0.iter().flatten().all(|v| *v == 0.0),
+            "{command}: held still"
+        );
+        assert_eq!(one.1, half.1, "{command}: the face is the same");
+        assert_eq!(one.1, zero.1, "{command}: the face is the same");
+    }
+    let o = Command::new(env!("CARGO_BIN_EXE_facecast"))
+        .args([
+            "render",
+            w,
+            "-o",
+            "/dev/null",
+            "--model",
+            b,
+            "--head-gain",
+            "5",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("--head-gain") && err.contains("0..=4"),
+        "{err}"
+    );
 }
 
 #[test]

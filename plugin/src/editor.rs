@@ -420,6 +420,14 @@ fn motion(ui: &mut Ui, params: &FacecastParams, setter: &ParamSetter, view: &mut
             ui,
             setter,
             view,
+            "head amount",
+            &params.head_amount,
+            "How far the head moves when it is on (1: as the model moves it)",
+        );
+        slider(
+            ui,
+            setter,
+            view,
             "expressiveness",
             &params.expressiveness,
             "Gain on the motion sent",

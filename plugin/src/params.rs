@@ -212,6 +212,9 @@ pub struct FacecastParams {
     /// Head motion; off holds the head still (applied to the frames sent, so it can be automated).
     #[id = "head"]
     pub head_motion: BoolParam,
+    /// How far the head moves when it is on (as `--head-gain`; 1 = as the model moves it).
+    #[id = "head_amount"]
+    pub head_amount: FloatParam,
     /// Gain on the motion sent (expressiveness).
     #[id = "expressiveness"]
     pub expressiveness: FloatParam,
@@ -349,6 +352,13 @@ impl FacecastParams {
             seed: IntParam::new("Seed", 10, IntRange::Linear { min: 0, max: 9999 })
                 .non_automatable(),
             head_motion: BoolParam::new("Head motion", true),
+            head_amount: FloatParam::new(
+                "Head amount",
+                1.0,
+                FloatRange::Linear { min: 0.0, max: 2.0 },
+            )
+            .with_step_size(0.01)
+            .with_unit(" ×"),
             blinks: BoolParam::new("Blinks", false).non_automatable(),
             gaze: BoolParam::new("Gaze", false).non_automatable(),
             smoothing: BoolParam::new("Smoothing", false).non_automatable(),

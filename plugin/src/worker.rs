@@ -470,6 +470,7 @@ impl Controller<StreamingSynth, HostSource> for PluginControl {
         runner.set_shaping(Shaping {
             gain: p.expressiveness.value(),
             head: p.head_motion.value(),
+            head_gain: p.head_amount.value(),
         });
         runner.set_active(p.enable.value() && (source.playing() || !p.only_while_playing.value()));
     }

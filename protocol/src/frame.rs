@@ -106,6 +106,19 @@ impl Frame {
         }
     }
 
+    /// Scales the head's rotations (the `global` and `neck` groups, axis-angle vectors, so the
+    /// angle scales and the axis stays) by `gain`: 0 holds the head at rest, 1 leaves it.
+    pub fn scale_head(&mut self, gain: f32) {
+        if gain == 1.0 {
+            return;
+        }
+        for kind in [GroupKind::Global, GroupKind::Neck] {
+            if let Some(g) = self.group_mut(kind) {
+                g.iter_mut().for_each(|v| *v *= gain);
+            }
+        }
+    }
+
     /// Values of the group named `name` (`"jaw"`, `"arkit"`, ...), if the layout has it.
     pub fn group_by_name(&self, name: &str) -> Option<&[f32]> {
         self.group(GroupKind::from_name(name)?)

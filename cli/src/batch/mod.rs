@@ -365,6 +365,7 @@ pub fn run(a: BatchArgs) -> Result<()> {
         steps,
         eta: a.model.eta,
         head: !a.model.no_head,
+        head_gain: a.model.head_gain,
         bf16: a.model.precision == Precision::Bf16,
         window: opts.max_window,
         overlap: opts.overlap,

@@ -40,12 +40,20 @@ pub struct Settings {
     pub steps: String,
     pub eta: f64,
     pub head: bool,
+    /// `--head-gain`; hashed into the key only when it is not 1, so the keys of outputs made
+    /// before the option existed still match.
+    #[serde(default = "unit_gain")]
+    pub head_gain: f32,
     pub bf16: bool,
     pub window: usize,
     pub overlap: usize,
     pub channel: String,
     /// Render even when the output is complete.
     pub force: bool,
+}
+
+fn unit_gain() -> f32 {
+    1.0
 }
 
 /// One line to render.
@@ -166,6 +174,7 @@ impl Worker {
                 eta: s.eta,
                 identity: Some(c.identity),
                 no_head: !s.head,
+                head_gain: s.head_gain,
                 precision: if s.bf16 {
                     Precision::Bf16
                 } else {
@@ -216,7 +225,7 @@ impl Worker {
     fn key_settings(&self, job: &Job, audio_sha256: &str) -> Value {
         let s = &self.settings;
         let c = self.choice(&job.overrides);
-        json!({
+        let mut v = json!({
             "audio_sha256": audio_sha256,
             "model_sha256": s.model_sha256,
             "seed": c.seed,
@@ -230,7 +239,11 @@ impl Worker {
             "overlap": s.overlap,
             "channel": s.channel,
             "format": if job.csv { "csv" } else { "json" },
-        })
+        });
+        if s.head_gain != 1.0 {
+            v["head_gain"] = json!(s.head_gain);
+        }
+        v
     }
 
     fn run_inner(&mut self, job: &Job) -> Result<(Status, usize, f64)> {
@@ -260,6 +273,7 @@ impl Worker {
         let audio_seconds = audio.len() as f64 / facecast_protocol::clock::SAMPLE_RATE as f64;
         let model_path = self.settings.model.clone();
         let model_sha256 = self.settings.model_sha256.clone();
+        let head_gain = self.settings.head_gain;
         let synth = self.model(choice.clone(), &steps)?;
         let values = render(synth, &audio, None, opts, None)?;
         let mut rec = crate::render::to_recording(
@@ -267,6 +281,7 @@ impl Worker {
             opts,
             &values,
             choice.seed,
+            head_gain,
             crate::render::ModelUsed {
                 path: &model_path,
                 sha256: &model_sha256,

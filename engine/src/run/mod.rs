@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use facecast_protocol::clock::SAMPLE_RATE;
 use facecast_protocol::osc::new_stream_id;
-use facecast_protocol::{Frame, GroupKind, Layout};
+use facecast_protocol::{Frame, Layout};
 
 pub use catch_up::CatchUp;
 pub(crate) use stats::percentile;
@@ -64,6 +64,9 @@ pub struct Shaping {
     pub gain: f32,
     /// Head motion on; off holds the head still (global and neck pose at zero).
     pub head: bool,
+    /// Gain on the head's rotations, on top of `gain` (characters differ in how much they
+    /// move); 0 holds the head as `head` off does.
+    pub head_gain: f32,
 }
 
 impl Default for Shaping {
@@ -71,6 +74,7 @@ impl Default for Shaping {
         Self {
             gain: 1.0,
             head: true,
+            head_gain: 1.0,
         }
     }
 }
@@ -82,13 +86,7 @@ impl Shaping {
         }
         // Weights go out in their range whatever the gain (the rig adapters keep it).
         frame.clamp_arkit();
-        if !self.head {
-            for kind in [GroupKind::Global, GroupKind::Neck] {
-                if let Some(g) = frame.group_mut(kind) {
-                    g.fill(0.0);
-                }
-            }
-        }
+        frame.scale_head(if self.head { self.head_gain } else { 0.0 });
     }
 }
 
@@ -892,6 +890,7 @@ mod tests {
         r.set_shaping(Shaping {
             gain: 0.5,
             head: false,
+            head_gain: 1.0,
         });
         let mut src = Script::new(vec![(Event::Audio { arrival: None }, SECOND)]);
         run(&mut r, &mut src, &AtomicBool::new(false), &mut Fixed).unwrap();
@@ -902,6 +901,28 @@ mod tests {
             let k = f.index() as f32;
             assert_eq!(f.group(GroupKind::Jaw).unwrap(), &[0.5 * k; 3]);
             assert_eq!(f.group(GroupKind::Neck).unwrap(), &[0.0; 3]);
+        }
+    }
+
+    #[test]
+    fn head_gain_scales_the_head_alone_on_top_of_the_gain() {
+        use facecast_protocol::Group;
+        let layout = Arc::new(Layout::new(vec![Group::Jaw, Group::Neck]).unwrap());
+        let mut r = runner_for(layout);
+        r.set_shaping(Shaping {
+            gain: 0.5,
+            head: true,
+            head_gain: 0.25,
+        });
+        let mut src = Script::new(vec![(Event::Audio { arrival: None }, SECOND)]);
+        run(&mut r, &mut src, &AtomicBool::new(false), &mut Fixed).unwrap();
+        let (_, parts) = r.finish(&src);
+        let rec = parts.recorder.unwrap().into_recording();
+        assert_eq!(rec.frames().len(), 30);
+        for f in rec.frames() {
+            let k = f.index() as f32;
+            assert_eq!(f.group(GroupKind::Jaw).unwrap(), &[0.5 * k; 3]);
+            assert_eq!(f.group(GroupKind::Neck).unwrap(), &[0.125 * k; 3]);
         }
     }
 }
