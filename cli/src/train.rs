@@ -69,9 +69,17 @@ pub struct TrainArgs {
     /// the streaming presets run 8 to 32 frames).
     #[arg(long)]
     pub window_min: Option<usize>,
-    /// Head window, frames.
+    /// Head window, frames (the longest, with --head-window-min).
     #[arg(long, default_value_t = TrainConfig::default().head_window)]
     pub head_window: usize,
+    /// Shortest head window, frames: each head step draws its window length from
+    /// HEAD-WINDOW-MIN to HEAD-WINDOW (the streaming presets run 8 to 32 frames).
+    #[arg(long)]
+    pub head_window_min: Option<usize>,
+    /// Share of the head's in-painting samples whose known frames are a prefix, the streaming
+    /// engine's pattern (0 to 1; 0: only the authors' gap and keyframe masks).
+    #[arg(long, default_value_t = TrainConfig::default().head_prefix_share)]
+    pub head_prefix_share: f64,
     /// Write a checkpoint every N steps.
     #[arg(long, default_value_t = TrainConfig::default().checkpoint_every)]
     pub checkpoint_every: usize,
@@ -137,6 +145,8 @@ fn config(a: &TrainArgs) -> Result<TrainConfig> {
         window: a.window,
         window_min: a.window_min.unwrap_or(0),
         head_window: a.head_window,
+        head_window_min: a.head_window_min.unwrap_or(0),
+        head_prefix_share: a.head_prefix_share,
         checkpoint_every: a.checkpoint_every,
         val_every: a.val_every,
         augmented: !a.no_augmented,

@@ -65,6 +65,7 @@ fn diffusion(steps: usize) -> DiffusionConfig {
         diffusion_steps: steps,
         model_var_type: VarianceType::FixedSmall,
         clip_denoised: true,
+        clip_range: None,
     }
 }
 

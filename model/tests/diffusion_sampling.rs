@@ -19,6 +19,7 @@ fn cfg(steps: usize, clip: bool) -> DiffusionConfig {
         diffusion_steps: steps,
         model_var_type: VarianceType::FixedSmall,
         clip_denoised: clip,
+        clip_range: None,
     }
 }
 
@@ -327,6 +328,50 @@ fn the_fused_step_equals_face_step_for_every_method() {
             }
         }
     }
+}
+
+/// `clip_range` moves the x0 clamp's bound (the default model's head: its poses reach about
+/// three standard deviations); absent it is the authors' 1, and a bad bound is refused.
+#[test]
+fn the_clamp_bound_is_the_configured_range() {
+    let dev = Device::Cpu;
+    let x0 = Tensor::new(&[[[-3.5f32, -1.5, 0.5], [1.2, 2.5, 4.0]]], &dev).unwrap();
+    let x_t = Tensor::zeros((1, 2, 3), DType::F32, &dev).unwrap();
+    let z = x_t.clone();
+    let step = |c: &DiffusionConfig| {
+        let s = Sampler::new(c, &Sampling::Full).unwrap();
+        let a = values(&s.face_step(0, &x_t, &x0, None, &z).unwrap().pred_xstart);
+        // The fused step clamps alike.
+        let want = values(&s.face_step(3, &x_t, &x0, None, &z).unwrap().sample);
+        assert_eq!(values(&s.face_next(3, &x_t, &x0, None, &z).unwrap()), want);
+        a
+    };
+    assert_eq!(step(&cfg(20, true)), [-1.0, -1.0, 0.5, 1.0, 1.0, 1.0]);
+    let three = DiffusionConfig {
+        clip_range: Some(3.0),
+        ..cfg(20, true)
+    };
+    assert_eq!(step(&three), [-3.0, -1.5, 0.5, 1.2, 2.5, 3.0]);
+    let off = DiffusionConfig {
+        clip_range: Some(3.0),
+        ..cfg(20, false)
+    };
+    assert_eq!(step(&off), [-3.5, -1.5, 0.5, 1.2, 2.5, 4.0]);
+    for bad in [0.0, -2.0, f32::NAN, f32::INFINITY] {
+        let c = DiffusionConfig {
+            clip_range: Some(bad),
+            ..cfg(20, true)
+        };
+        let e = Sampler::new(&c, &Sampling::Full).err().unwrap().to_string();
+        assert!(e.contains("clip_range"), "{bad}: {e}");
+    }
+    // The manifest field round-trips and is absent when unset.
+    let json = serde_json::to_value(&three).unwrap();
+    assert_eq!(json["clip_range"], 3.0);
+    assert!(serde_json::to_value(cfg(20, true))
+        .unwrap()
+        .get("clip_range")
+        .is_none());
 }
 
 /// Gaussian noise: the same for the same seed whatever the thread count, new on every call,

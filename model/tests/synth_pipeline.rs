@@ -32,6 +32,7 @@ fn diffusion() -> DiffusionConfig {
         diffusion_steps: 10,
         model_var_type: VarianceType::FixedSmall,
         clip_denoised: true,
+        clip_range: None,
     }
 }
 

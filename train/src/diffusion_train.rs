@@ -65,6 +65,16 @@ pub struct TrainConfig {
     #[serde(default)]
     pub window_min: usize,
     pub head_window: usize,
+    /// Shortest head window (frames; 0: every window is `head_window`). Each step then draws its
+    /// window length from the head's frame multiples in `head_window_min..=head_window`: the
+    /// streaming presets run the head on windows of 8 to 32 frames.
+    #[serde(default)]
+    pub head_window_min: usize,
+    /// Share of the in-painting head samples whose known frames are a prefix (the streaming
+    /// engine's pattern: the frames already sent, then the new ones); 0 (the default): only the
+    /// authors' two patterns, a noisy gap and random keyframes.
+    #[serde(default)]
+    pub head_prefix_share: f64,
     /// Probability of zeroing a sample's audio features (classifier-free guidance).
     pub cond_drop: f64,
     pub vel_weight: f64,
@@ -143,6 +153,8 @@ impl Default for TrainConfig {
             window: 30,
             window_min: 0,
             head_window: 60,
+            head_window_min: 0,
+            head_prefix_share: 0.0,
             cond_drop: 0.1,
             vel_weight: 10.0,
             guide_prob: 0.5,
@@ -187,6 +199,7 @@ impl TrainConfig {
             ("guide_prob", self.guide_prob),
             ("mask_frame_prob", self.mask_frame_prob),
             ("posterior_tempering_share", self.posterior_tempering_share),
+            ("head_prefix_share", self.head_prefix_share),
         ] {
             if !(0.0..=1.0).contains(&p) {
                 return bad(format!("{n} {p} must be within [0, 1]"));
@@ -229,14 +242,29 @@ impl TrainConfig {
                 self.window_min, self.window
             ));
         }
-        let f = 1usize << (self.head_ch_multi.len().max(1) - 1);
+        let f = self.head_multiple();
         if !self.head_window.is_multiple_of(f) {
             return bad(format!(
                 "head window {} must be a multiple of {f}",
                 self.head_window
             ));
         }
+        if self.head_window_min != 0
+            && (self.head_window_min < 2
+                || self.head_window_min > self.head_window
+                || !self.head_window_min.is_multiple_of(f))
+        {
+            return bad(format!(
+                "shortest head window {} must be a multiple of {f} from 2 to the head window {}",
+                self.head_window_min, self.head_window
+            ));
+        }
         Ok(())
+    }
+
+    /// Head windows must be multiples of this (2^levels of the head U-Net).
+    fn head_multiple(&self) -> usize {
+        1 << (self.head_ch_multi.len().max(1) - 1)
     }
 
     /// Face windows must be multiples of this (2^levels of the face U-Net).
@@ -253,6 +281,7 @@ impl TrainConfig {
             diffusion_steps: self.diffusion_steps,
             model_var_type: VarianceType::FixedSmall,
             clip_denoised: true,
+            clip_range: None,
         }
     }
 }
@@ -635,10 +664,18 @@ fn pick_windows(
 }
 
 /// Known-frame mask of one head window (1 = known), as `random_mask_type`: a contiguous noisy
-/// gap of random size (`random_size_inpaint`) or random keyframes (`random_keyframe`).
-fn head_mask(window: usize, mask_frame_prob: f64, rng: &mut ChaCha8Rng) -> Vec<f32> {
+/// gap of random size (`random_size_inpaint`) or random keyframes (`random_keyframe`); with
+/// `head_prefix_share`, that share of masks is a known prefix before a noisy rest (what the
+/// streaming engine asks: at least one frame each).
+fn head_mask(window: usize, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Vec<f32> {
     let mut m = vec![0f32; window];
-    let share: f64 = rng.random_range(mask_frame_prob..=1.0);
+    // Drawn only when asked, so runs without it keep the authors' masks draw for draw.
+    if cfg.head_prefix_share > 0.0 && rng.random_bool(cfg.head_prefix_share) && window >= 2 {
+        let known = rng.random_range(1..window);
+        m[..known].fill(1.0);
+        return m;
+    }
+    let share: f64 = rng.random_range(cfg.mask_frame_prob..=1.0);
     if rng.random_bool(0.5) {
         let noisy = ((share * window as f64) as usize).clamp(1, window);
         let start = rng.random_range(0..=window - noisy);
@@ -744,6 +781,10 @@ pub fn train_batch(
             f * rng.random_range(cfg.window_min / f..=cfg.window / f)
         }
         Part::Face => cfg.window,
+        Part::Head if cfg.head_window_min > 0 => {
+            let f = cfg.head_multiple();
+            f * rng.random_range(cfg.head_window_min / f..=cfg.head_window / f)
+        }
         Part::Head => cfg.head_window,
     };
     let picks = pick_windows(&prep.train, window, cfg.batch, &mut rng)?;
@@ -763,7 +804,7 @@ pub fn train_batch(
     if part == Part::Head {
         for i in 0..cfg.batch {
             if rng.random_bool(cfg.guide_prob) {
-                let m = head_mask(window, cfg.mask_frame_prob, &mut rng);
+                let m = head_mask(window, cfg, &mut rng);
                 known[i * window..(i + 1) * window].copy_from_slice(&m);
             }
         }
@@ -833,7 +874,7 @@ pub fn validation_batches(
         if part == Part::Head {
             for j in 0..chunk.len() {
                 if j % 2 == 1 {
-                    let m = head_mask(window, cfg.mask_frame_prob, &mut rng);
+                    let m = head_mask(window, cfg, &mut rng);
                     known[j * window..(j + 1) * window].copy_from_slice(&m);
                 }
             }

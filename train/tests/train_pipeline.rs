@@ -316,6 +316,83 @@ fn window_min_draws_each_steps_face_window_from_the_range() {
     }
 }
 
+/// The head's streaming-shaped training: windows drawn from `head_window_min..=head_window` and,
+/// with `head_prefix_share`, in-painting masks that are a known prefix before a noisy rest.
+#[test]
+fn head_window_min_and_prefix_masks_shape_the_head_batches() {
+    let cfg = TrainConfig {
+        head_window_min: 16,
+        head_prefix_share: 1.0,
+        guide_prob: 1.0,
+        ..tiny_cfg()
+    };
+    cfg.validate().unwrap();
+    let (prep, _) = prepared("head-window-min", &cfg);
+    let dev = Device::Cpu;
+    let mut lens = Vec::new();
+    for step in 0..30 {
+        let b = train_batch(&prep, &cfg, Part::Head, step, None, &dev).unwrap();
+        let (n, w, c) = b.x0.dims3().unwrap();
+        assert_eq!((n, c), (4, 3));
+        assert_eq!(b.hidden.dim(1).unwrap(), w);
+        lens.push(w);
+        // Every sample: 1 … w−1 known frames, all before the first noisy one.
+        let known: Vec<Vec<f32>> = b.known.squeeze(2).unwrap().to_vec2().unwrap();
+        for k in &known {
+            let first_noisy = k.iter().position(|&v| v == 0.0).unwrap();
+            assert!(first_noisy >= 1, "{k:?}");
+            assert!(k[first_noisy..].iter().all(|&v| v == 0.0), "{k:?}");
+        }
+    }
+    assert!(
+        lens.iter().all(|&w| (16..=60).contains(&w) && w % 2 == 0),
+        "{lens:?}"
+    );
+    let distinct: std::collections::BTreeSet<_> = lens.iter().collect();
+    assert!(distinct.len() >= 6, "{lens:?}");
+    // Without the options the head's batches are exactly the authors' (same draws).
+    let plain = TrainConfig {
+        guide_prob: 1.0,
+        ..tiny_cfg()
+    };
+    let shared = TrainConfig {
+        head_prefix_share: 0.0,
+        ..plain.clone()
+    };
+    let a = train_batch(&prep, &plain, Part::Head, 5, None, &dev).unwrap();
+    let b = train_batch(&prep, &shared, Part::Head, 5, None, &dev).unwrap();
+    assert_eq!(a.x0.dim(1).unwrap(), 60);
+    let v = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    assert_eq!(v(&a.known), v(&b.known));
+    // Bad settings are refused by name.
+    for (bad, name) in [
+        (
+            TrainConfig {
+                head_window_min: 7,
+                ..tiny_cfg()
+            },
+            "7",
+        ),
+        (
+            TrainConfig {
+                head_window_min: 62,
+                ..tiny_cfg()
+            },
+            "62",
+        ),
+        (
+            TrainConfig {
+                head_prefix_share: 1.5,
+                ..tiny_cfg()
+            },
+            "head_prefix_share",
+        ),
+    ] {
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains(name), "{e}");
+    }
+}
+
 #[test]
 fn posterior_tempering_draws_a_temperature_per_face_sample_on_its_own_stream() {
     let plain = tiny_cfg();

@@ -32,8 +32,30 @@ pub struct DiffusionConfig {
     pub diffusion_steps: usize,
     /// Variance of the reverse steps.
     pub model_var_type: VarianceType,
-    /// Clamp x0 to [−1, 1] (the `_noclamp` head variant never clamps).
+    /// Clamp x0 to [−`clip_range`, `clip_range`] (the `_noclamp` head variant never clamps).
     pub clip_denoised: bool,
+    /// The clamp's bound in the model's (standardised) units: absent, 1, as the authors' models
+    /// were trained and sampled. The default model's head sets its own (TRAINING.md): a bound
+    /// of 1 cuts its poses at one standard deviation of the data.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clip_range: Option<f32>,
+}
+
+impl DiffusionConfig {
+    /// The x0 clamp's bound (`None`: no clamp). Errors on a `clip_range` that is not a positive
+    /// finite number.
+    pub fn clip_bound(&self) -> Result<Option<f32>> {
+        if !self.clip_denoised {
+            return Ok(None);
+        }
+        match self.clip_range {
+            None => Ok(Some(1.0)),
+            Some(r) if r.is_finite() && r > 0.0 => Ok(Some(r)),
+            Some(r) => Err(Error::Config(format!(
+                "clip_range must be a positive number, got {r}"
+            ))),
+        }
+    }
 }
 
 /// How many / which steps to run.
@@ -323,7 +345,8 @@ pub struct Sampler {
     schedule: Schedule,
     timestep_map: Vec<usize>,
     variance: VarianceType,
-    clip_denoised: bool,
+    /// The x0 clamp's bound; `None`: no clamp.
+    clip: Option<f32>,
     method: Method,
 }
 
@@ -352,7 +375,7 @@ impl Sampler {
             schedule,
             timestep_map,
             variance: cfg.model_var_type,
-            clip_denoised: cfg.clip_denoised,
+            clip: cfg.clip_bound()?,
             method,
         })
     }
@@ -394,10 +417,9 @@ impl Sampler {
     }
 
     fn clamp(&self, x0: Tensor) -> Result<Tensor> {
-        if self.clip_denoised {
-            Ok(x0.clamp(-1f32, 1f32)?)
-        } else {
-            Ok(x0)
+        match self.clip {
+            Some(r) => Ok(x0.clamp(-r, r)?),
+            None => Ok(x0),
         }
     }
 
@@ -553,7 +575,7 @@ impl Sampler {
                 }
             }
         };
-        let clip = self.clip_denoised;
+        let clip = self.clip;
         let (x0, xt, z) = (
             Values::<f32>::of(model_x0)?,
             Values::<f32>::of(x_t)?,
@@ -579,9 +601,9 @@ impl Sampler {
                 .collect(),
             None => x0.to_vec(),
         };
-        if clip {
+        if let Some(r) = clip {
             for v in &mut a {
-                *v = v.clamp(-1.0, 1.0);
+                *v = v.clamp(-r, r);
             }
         }
         let out: Vec<f32> = match step {

@@ -649,6 +649,7 @@ pub fn diffusion_from_args(
             model_var_type: var,
             // The `_noclamp` head diffusion never clamps x0; the others clamp (clip_denoised=True).
             clip_denoised: !target.contains("noclamp"),
+            clip_range: None,
         },
         noise,
     ))
