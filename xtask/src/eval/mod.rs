@@ -14,6 +14,9 @@
 //! - Head beat alignment against the targets' head beats, with the target against itself and
 //!   against another clip's target as references (`beats`).
 //! - The jawOpen and closure figures again on what the streaming engine sends (`streaming`).
+//! - The head's spread per axis against the targets', its lean and the share of frames on the
+//!   sampler's bound, offline and streamed, and with `--long-stream-minutes` a long stream's
+//!   drift (`head`).
 //!
 //! Every clip is rendered in the style its targets were made with (the manifest's `style`, as
 //! `--identity`), unless `--identity` fixes one for all.
@@ -29,6 +32,7 @@ use serde_json::{json, Value};
 
 mod beats;
 mod diversity;
+mod head;
 mod streaming;
 
 #[derive(Args, Debug, Clone)]
@@ -105,6 +109,10 @@ pub struct EvalArgs {
     /// Skip the streaming-vs-offline figures.
     #[arg(long)]
     pub no_stream: bool,
+    /// Also stream this many minutes of the split's clips back to back (with the bundle's style,
+    /// at `--stream-preset`) and report the head's mean and spread per five minutes (0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub long_stream_minutes: f64,
     /// The facecast binary.
     #[arg(long, default_value = "target/release/facecast")]
     pub facecast: PathBuf,
@@ -573,7 +581,7 @@ struct SeedScores {
     off_beats: BeatScores,
     pred_necks: Vec<Vec<[f64; 3]>>,
     offline_s: f64,
-    stream: Option<(LipScores, BeatScores)>,
+    stream: Option<(LipScores, BeatScores, Vec<Vec<[f64; 3]>>)>,
 }
 
 /// Renders every clip offline with `a.seed` into `dir` (and streams it into
@@ -601,6 +609,7 @@ fn score_seed(a: &EvalArgs, targets: &[Target], fit: &EnergyFit, dir: &Path) -> 
         std::fs::create_dir_all(&dir)?;
         let mut st = LipScores::default();
         let mut st_beats = BeatScores::default();
+        let mut st_necks = Vec::new();
         for (i, t) in targets.iter().enumerate() {
             let out = dir.join(format!("{}.json", t.id));
             streaming::record(a, t, &out)?;
@@ -608,9 +617,10 @@ fn score_seed(a: &EvalArgs, targets: &[Target], fit: &EnergyFit, dir: &Path) -> 
             st.add(t, &pl, &prow, fit, a.closed_below)?;
             let neck = neck_track(&pl, &prow).with_context(|| format!("stream of {}", t.id))?;
             st_beats.add(targets, i, &neck, a);
+            st_necks.push(neck);
             eprintln!("eval: streamed {} seed {}", t.id, a.seed);
         }
-        Some((st, st_beats))
+        Some((st, st_beats, st_necks))
     };
     Ok(SeedScores {
         off,
@@ -636,7 +646,7 @@ impl SeedScores {
             stream: self
                 .stream
                 .as_ref()
-                .map(|(st, b)| [st.jaw_pearson(), st.recall(), b.model_ba()]),
+                .map(|(st, b, _)| [st.jaw_pearson(), st.recall(), b.model_ba()]),
         }
     }
 }
@@ -763,6 +773,10 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     if !(a.beat_smooth >= 0.0 && a.beat_sigma > 0.0) {
         bail!("--beat-smooth must be ≥ 0 and --beat-sigma > 0");
     }
+    if !(a.long_stream_minutes.is_finite() && a.long_stream_minutes >= 0.0) {
+        bail!("--long-stream-minutes must be a number of minutes, at least 0");
+    }
+    let range = head::HeadRange::of_bundle(&a.model)?;
     std::fs::create_dir_all(&a.out)?;
     let started = std::time::Instant::now();
     let fit = energy_fit(&a.data)?;
@@ -797,7 +811,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     // Streaming engine on the same clips.
     let streaming = match &first.stream {
         None => Value::Null,
-        Some((st, st_beats)) => {
+        Some((st, st_beats, _)) => {
             let rel = |s: f64, o: f64| streaming::relative_difference(s, o);
             let within = |r: Option<f64>| r.map(|r| r.abs() <= 0.10);
             let jaw = rel(st.jaw_pearson(), off.jaw_pearson());
@@ -865,6 +879,12 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     by_g.sort_by(|x, y| x.0.total_cmp(&y.0));
     let decreasing = |f: fn(&(f64, f64, f64)) -> f64| by_g.windows(2).all(|w| f(&w[0]) > f(&w[1]));
 
+    let long_stream = if a.long_stream_minutes > 0.0 {
+        let target_std = head::axis_std(&target_necks);
+        head::long_stream(a, &targets, target_std, range.as_ref(), &a.out)?
+    } else {
+        Value::Null
+    };
     let nf = off.pred.len().max(1) as f64;
     let cl = &off.closure;
     let report = json!({
@@ -891,6 +911,9 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             "model_neck_std_rad": neck_std(pred_necks),
             "target_neck_std_rad": neck_std(&target_necks),
             "beat_alignment": off_beats.report(a),
+            "offline": head::figures(pred_necks, &target_necks, range.as_ref()),
+            "streaming": first.stream.as_ref().map(|(_, _, n)| head::figures(n, &target_necks, range.as_ref())),
+            "long_stream": long_stream,
         },
         "diversity": {
             "definition": "per clip: K samples (seeds seed..seed+K−1, same steps), mean over frames of the mean pairwise L2 distance between samples; Div^L on the 27 ARKit mouth*/jaw* channels, Div^H on the FLAME neck axis-angle (rad); averaged over clips",
