@@ -8,6 +8,7 @@ mod model_args;
 mod monitor;
 mod output;
 mod plot;
+mod preview;
 mod render;
 mod retarget;
 mod stream;
@@ -44,6 +45,9 @@ enum Command {
     Devices,
     /// Draw an animation's channels over time (PNG), chunk boundaries marked.
     Plot(plot::PlotArgs),
+    /// Draw a face animated by an animation, with its speech, as a video (or PNG frames), to
+    /// judge lip sync by eye.
+    Preview(preview::PreviewArgs),
     /// Tie converted face and head models into a model bundle for --model.
     Bundle(bundle::BundleArgs),
     /// Listen for a facecast OSC stream and print the decoded frames (flame, arkit or vmc).
@@ -72,6 +76,7 @@ fn main() -> anyhow::Result<()> {
         Command::Devices => stream::run_devices(),
         Command::Bundle(a) => bundle::run(a),
         Command::Plot(a) => plot::run(a),
+        Command::Preview(a) => preview::run(a),
         Command::Convert(a) => convert::run(a),
         Command::Train(a) => train::run_train(a),
         Command::Finetune(a) => train::run_finetune(a),
