@@ -14,6 +14,7 @@ PACKAGES=(
   procps                     # pgrep: scripts/test.sh checks that no JACK server is alive
   python3 python3-pip        # python-osc, a third-party VMC sender and decoder in the tests
   slurm-wlm                  # scripts/slurm-batch-test.sh: `facecast batch --shard` as a real job array
+  ffmpeg                     # `facecast preview` encodes its MP4 with it; its tests check the MP4 with ffprobe
   # The plugin window loads X11, EGL and Mesa (software GL without a GPU) when it opens; building
   # it links none of them. Then a virtual X server, xwd and xwd-to-PNG for
   # scripts/plugin-window-screenshot.sh.
