@@ -20,6 +20,8 @@ PACKAGES=(
   # scripts/plugin-window-screenshot.sh.
   libx11-xcb1 libxkbcommon-x11-0 libegl1 libegl-mesa0 libgl1-mesa-dri
   xvfb x11-apps netpbm
+  mono-mcs mono-runtime libnunit-cil-dev  # receivers/unity/test.sh: the Unity receiver's C# core and its NUnit tests
+  blender                    # receivers/blender/test.sh: the Blender add-on, headless (Workbench renders through surfaceless EGL)
 )
 
 SUDO=""

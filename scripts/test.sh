@@ -23,6 +23,12 @@ cargo clippy --workspace --all-targets --release --locked -- -D warnings
 # The crate graph: no forbidden edge (docs/ARCHITECTURE.md), e.g. engine → candle, plugin → cpal.
 cargo xtask deps
 cargo test --workspace --release --locked
+# The Unity package's engine-independent core: unit tests and end to end against the release
+# binary (Mono; Unity itself is not used).
+receivers/unity/test.sh "${CARGO_TARGET_DIR:-target}/release/facecast"
+# The Blender add-on: unit tests, import, render and live checks in Blender, the zip install, and
+# live in a window under Xvfb.
+receivers/blender/test.sh "${CARGO_TARGET_DIR:-target}/release/facecast"
 # `facecast batch --shard` as a 3-task Slurm job array on a one-node cluster it starts itself
 # (slurmd runs jobs as their user, so it needs root).
 if [ "$(id -u)" = 0 ]; then
