@@ -7,7 +7,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use facecast_model::models::manifest::{ModelKind, ModelManifest};
 use facecast_model::synth::bundle::{
-    Bundle, BUNDLE_FORMAT, BUNDLE_VERSION, HDTF_HEAD_MEAN, HDTF_HEAD_STD,
+    Bundle, HeadSampler, BUNDLE_FORMAT, BUNDLE_VERSION, HDTF_HEAD_MEAN, HDTF_HEAD_STD,
 };
 use facecast_model::synth::{Holistic, SynthOptions};
 use facecast_protocol::{Group, Layout};
@@ -48,9 +48,24 @@ pub struct BundleArgs {
     /// Default: `full`, as the authors sample.
     #[arg(long)]
     pub offline_steps: Option<String>,
+    /// How the head is sampled at the face's steps: `ancestral` (as the authors) or `ddim`
+    /// (η 0; keeps a streamed head stable, see the default model's TRAINING.md).
+    #[arg(long, value_enum, default_value_t = HeadSamplerArg::Ancestral)]
+    pub head_sampler: HeadSamplerArg,
+    /// Share (0 to 0.5) by which the head's in-painted context is drawn toward the mean pose
+    /// before each window, so a streamed head settles instead of walking onto its bound.
+    #[arg(long)]
+    pub head_context_pull: Option<f32>,
     /// Output file.
     #[arg(long, short)]
     pub out: PathBuf,
+}
+
+/// `--head-sampler` values ([`HeadSampler`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum HeadSamplerArg {
+    Ancestral,
+    Ddim,
 }
 
 /// `arkit,jaw`, `vertices:5023`, `expression:50,jaw,neck`.
@@ -156,6 +171,11 @@ pub fn run(a: BundleArgs) -> Result<()> {
         description: String::new(),
         stream_window: a.stream_window,
         offline_steps: a.offline_steps.clone(),
+        head_context_pull: a.head_context_pull,
+        head_sampler: match a.head_sampler {
+            HeadSamplerArg::Ancestral => HeadSampler::Ancestral,
+            HeadSamplerArg::Ddim => HeadSampler::Ddim,
+        },
     };
     serde_json::to_writer_pretty(&mut file, &b)
         .map_err(std::io::Error::from)

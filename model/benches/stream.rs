@@ -87,6 +87,8 @@ fn official_bundle(dir: &Path) -> PathBuf {
         // The presets' own windows, as a bundle made by `facecast bundle` without the option.
         stream_window: None,
         offline_steps: None,
+        head_sampler: Default::default(),
+        head_context_pull: None,
     };
     let path = dir.join("holistic.json");
     bundle.write(&path).unwrap();

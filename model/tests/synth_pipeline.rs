@@ -12,7 +12,7 @@ use facecast_engine::run::{run_to_end, Runner, StreamOptions};
 use facecast_engine::source::file::FileSource;
 use facecast_engine::{Preset, Scheduler, WindowModel, WindowPlan};
 use facecast_model::diffusion::{
-    DiffusionConfig, NoiseConfig, NoiseSchedule, Sampling, VarianceType,
+    DiffusionConfig, NoiseConfig, NoiseSchedule, Sampling, StepSubset, VarianceType,
 };
 use facecast_model::models::manifest::{
     face_config_from_args, head_config_from_args, read_tensors, ModelKind, ModelManifest,
@@ -100,6 +100,8 @@ fn bundle(dir: &Path, with_head: bool) -> PathBuf {
         description: "fixture models with random weights".into(),
         stream_window: None,
         offline_steps: None,
+        head_sampler: Default::default(),
+        head_context_pull: None,
     };
     let p = dir.join("holistic.json");
     b.write(&p).unwrap();
@@ -335,6 +337,82 @@ fn a_bundle_offline_steps_sets_the_render_steps() {
         let e = Bundle::read(&path).unwrap_err().to_string();
         assert!(e.contains("offline_steps") && e.contains(bad), "{e}");
         assert!(e.contains("holistic.json"), "the file is named: {e}");
+    }
+}
+
+/// The bundle's head loop: `head_sampler: ddim` samples the head (not the face) with DDIM on the
+/// face's steps, and `head_context_pull` changes what follows in-painted head frames while the
+/// kept frames stay exact; a pull outside 0..=0.5 is refused by name.
+#[test]
+fn the_bundle_chooses_the_heads_loop_and_pulls_its_context() {
+    use facecast_model::synth::bundle::HeadSampler;
+    let dir = tmp("head-loop");
+    let path = bundle(&dir, true);
+    let b0 = Bundle::read(&path).unwrap();
+    assert_eq!(b0.head_sampler, HeadSampler::Ancestral);
+    let ten = Sampling::parse("10", 0.0).unwrap();
+    assert_eq!(HeadSampler::Ancestral.sampling(&ten, 500), ten);
+    assert_eq!(
+        HeadSampler::Ddim.sampling(&ten, 500),
+        Sampling::Ddim {
+            steps: StepSubset::Count(10),
+            eta: 0.0
+        }
+    );
+    assert_eq!(
+        HeadSampler::Ddim.sampling(&Sampling::Full, 500),
+        Sampling::Ddim {
+            steps: StepSubset::Count(500),
+            eta: 0.0
+        }
+    );
+    let audio = wav_raw();
+    let frames = 66;
+    let head_of = |v: &[f32]| -> Vec<f32> { v.chunks(33).flat_map(|f| f[30..].to_vec()).collect() };
+    let face_of = |v: &[f32]| -> Vec<f32> { v.chunks(33).flat_map(|f| f[..30].to_vec()).collect() };
+    let run = |b: &Bundle, edit: Option<(&[f32], &Keep)>| {
+        b.write(&path).unwrap();
+        let synth = Holistic::load(&path, opts(3)).unwrap();
+        render(&synth, &audio, edit, RenderOptions::default(), None).unwrap()
+    };
+    let ancestral = run(&b0, None);
+    let mut b = b0.clone();
+    b.head_sampler = HeadSampler::Ddim;
+    let ddim = run(&b, None);
+    assert_eq!(
+        face_of(&ancestral),
+        face_of(&ddim),
+        "the face's loop is its own"
+    );
+    assert_ne!(head_of(&ancestral), head_of(&ddim), "the head ran DDIM");
+    // Head keyframes every 10 frames: kept exactly, with and without the pull; what lies
+    // between them follows the pulled keyframes.
+    let keep = Keep {
+        face: vec![false; frames],
+        head: (0..frames).map(|f| f % 10 == 0).collect(),
+    };
+    let plain = run(&b, Some((&ancestral, &keep)));
+    b.head_context_pull = Some(0.5);
+    let pulled = run(&b, Some((&ancestral, &keep)));
+    for f in (0..frames).step_by(10) {
+        assert_eq!(
+            &pulled[f * 33 + 30..f * 33 + 33],
+            &ancestral[f * 33 + 30..f * 33 + 33]
+        );
+        assert_eq!(
+            &plain[f * 33 + 30..f * 33 + 33],
+            &ancestral[f * 33 + 30..f * 33 + 33]
+        );
+    }
+    assert_ne!(head_of(&plain), head_of(&pulled));
+    for bad in [0.7f32, -0.1] {
+        b.head_context_pull = Some(bad);
+        b.write(&path).unwrap();
+        let e = Bundle::read(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("head_context_pull") && e.contains(&bad.to_string()),
+            "{e}"
+        );
     }
 }
 

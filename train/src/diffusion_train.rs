@@ -40,7 +40,7 @@ use facecast_model::models::manifest::{
 use facecast_model::models::unet_blocks::{Activation, PaddingMode};
 use facecast_model::models::wav2vec2::random_checkpoint;
 use facecast_model::models::wav2vec2::{normalize_audio, Wav2Vec2Config, Wav2Vec2Model};
-use facecast_model::synth::bundle::{Bundle, BUNDLE_FORMAT, BUNDLE_VERSION};
+use facecast_model::synth::bundle::{Bundle, HeadSampler, BUNDLE_FORMAT, BUNDLE_VERSION};
 
 /// Everything a training run is configured with (saved with checkpoints; `--resume` requires
 /// the same values).
@@ -272,6 +272,15 @@ impl TrainConfig {
         1 << (self.ch_multi.len().max(1) - 1)
     }
 
+    /// The written head's diffusion: [`Self::diffusion`] with the clamp at
+    /// [`HEAD_CLIP_RANGE`] standard deviations, where the data's poses end, not at one.
+    pub fn head_diffusion(&self) -> DiffusionConfig {
+        DiffusionConfig {
+            clip_range: Some(HEAD_CLIP_RANGE),
+            ..self.diffusion()
+        }
+    }
+
     /// The written models' diffusion, for the face and the head alike. x0 clamped: streamed
     /// without the clamp, a trained head diverges (each window's output is the next one's
     /// in-painted context; models/default/TRAINING.md).
@@ -285,6 +294,15 @@ impl TrainConfig {
         }
     }
 }
+
+/// The head's x0 clamp in standard deviations of the training poses: the corpus's neck angles
+/// reach about ±4 (models/default/TRAINING.md, head sampling).
+pub const HEAD_CLIP_RANGE: f32 = 4.0;
+
+/// The written bundle's pull of the head's in-painted context toward the mean pose
+/// (`Bundle::head_context_pull`), with DDIM head steps: what keeps the default model's streamed
+/// head off its bound at every preset (models/default/TRAINING.md).
+pub const HEAD_CONTEXT_PULL: f32 = 0.05;
 
 /// The frozen audio encoder: architecture, `config.json` text and weights (HF key names).
 pub struct Encoder {
@@ -1482,6 +1500,8 @@ pub fn write_model(
         description,
         stream_window,
         offline_steps: None,
+        head_sampler: Default::default(),
+        head_context_pull: None,
     };
     if let Some((hc, ht, mean, std, hd)) = head {
         let head_dir = mk(out.join("head"))?;
@@ -1502,6 +1522,8 @@ pub fn write_model(
         b.head = Some("head/manifest.json".into());
         b.head_mean = Some(mean);
         b.head_std = Some(std);
+        b.head_sampler = HeadSampler::Ddim;
+        b.head_context_pull = Some(HEAD_CONTEXT_PULL);
     }
     let p = out.join("holistic.json");
     b.write(&p)?;
@@ -1541,7 +1563,7 @@ pub fn train_model(
             h.snapshot()?,
             prep.head_mean,
             prep.head_std,
-            cfg.diffusion(),
+            cfg.head_diffusion(),
         )),
         None => None,
     };

@@ -1059,11 +1059,19 @@ fn trained_model_renders_and_finetunes(extensions: bool) {
     ] {
         assert_eq!(manifest.contains(flag), extensions, "{flag} in {manifest}");
     }
-    // The head is written to sample with the x0 clamp, which streaming needs.
+    // The head is written to sample as streaming needs: the x0 clamp at four standard
+    // deviations, DDIM steps and a pulled context (models/default/TRAINING.md).
     let head: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("head/manifest.json")).unwrap())
             .unwrap();
     assert_eq!(head["diffusion"]["clip_denoised"], true, "{head}");
+    assert_eq!(head["diffusion"]["clip_range"], 4.0, "{head}");
+    let face: serde_json::Value = serde_json::from_str(&manifest).unwrap();
+    assert!(face["diffusion"].get("clip_range").is_none(), "{face}");
+    let written: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&bundle).unwrap()).unwrap();
+    assert_eq!(written["head_sampler"], "ddim", "{written}");
+    assert!((written["head_context_pull"].as_f64().unwrap() - 0.05).abs() < 1e-6);
     let synth = Holistic::load(&bundle, opts.clone()).unwrap();
     let lay = synth.layout();
     assert_eq!(lay.len(), 58);

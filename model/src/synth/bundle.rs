@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 use facecast_protocol::Layout;
 use serde::{Deserialize, Serialize};
 
-use crate::diffusion::Sampling;
+use crate::diffusion::{Sampling, StepSubset};
 use crate::{Error, Result};
 
 /// The `format` field of a model bundle.
@@ -103,6 +103,51 @@ pub struct Bundle {
     /// model's TRAINING.md measures it), and is faster there.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub offline_steps: Option<String>,
+    /// How the head model is sampled at the steps the face runs. Absent: `ancestral`, as the
+    /// authors; `ddim` (η 0) keeps a streamed head stable where ancestral steps drive it onto its
+    /// bound (the default model's TRAINING.md).
+    #[serde(default, skip_serializing_if = "HeadSampler::is_ancestral")]
+    pub head_sampler: HeadSampler,
+    /// Share by which the head's in-painted context is drawn toward the mean pose before each
+    /// window (0 to 0.5; absent: 0, the context as sent). Each window continues from the last
+    /// one's output, so a model that continues a pose slightly further than it was walks onto
+    /// its bound; the pull makes the loop settle instead (the default model's TRAINING.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub head_context_pull: Option<f32>,
+}
+
+/// The head's sampling loop ([`Bundle::head_sampler`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HeadSampler {
+    /// The same loop as the face (the authors' ancestral DDPM, or DDIM where asked for).
+    #[default]
+    Ancestral,
+    /// DDIM with η 0 (deterministic steps) on the face's steps, whatever the face runs.
+    Ddim,
+}
+
+impl HeadSampler {
+    fn is_ancestral(&self) -> bool {
+        *self == Self::Ancestral
+    }
+
+    /// The head's sampling for the face's `sampling`.
+    pub fn sampling(self, sampling: &Sampling, diffusion_steps: usize) -> Sampling {
+        match (self, sampling) {
+            (Self::Ancestral, s) => s.clone(),
+            (Self::Ddim, Sampling::Full) => Sampling::Ddim {
+                steps: StepSubset::Count(diffusion_steps),
+                eta: 0.0,
+            },
+            (Self::Ddim, Sampling::Respaced { steps } | Sampling::Ddim { steps, .. }) => {
+                Sampling::Ddim {
+                    steps: steps.clone(),
+                    eta: 0.0,
+                }
+            }
+        }
+    }
 }
 
 impl Bundle {
@@ -179,6 +224,14 @@ impl Bundle {
                 return Err(Error::File {
                     path: path.into(),
                     message: format!("head_std {s:?} must be positive"),
+                });
+            }
+        }
+        if let Some(p) = b.head_context_pull {
+            if !(0.0..=0.5).contains(&p) {
+                return Err(Error::File {
+                    path: path.into(),
+                    message: format!("head_context_pull {p} must be within 0..=0.5"),
                 });
             }
         }

@@ -51,6 +51,10 @@ struct Head {
     unet: HeadUnet,
     diffusion: DiffusionConfig,
     sampler: Sampler,
+    /// The bundle's choice of loop for the head ([`bundle::HeadSampler`]).
+    loop_kind: bundle::HeadSampler,
+    /// [`Bundle::head_context_pull`]: the known frames are scaled by `1 − pull` (standardised).
+    pull: f32,
     noise: NoiseConfig,
     mean: [f32; 3],
     std: [f32; 3],
@@ -179,7 +183,13 @@ impl Holistic {
                 let (diffusion, noise) = diffusion_of(&hm, "head")?;
                 Some(Head {
                     unet: *hu,
-                    sampler: Sampler::new(&diffusion, &opts.sampling)?,
+                    sampler: Sampler::new(
+                        &diffusion,
+                        &b.head_sampler
+                            .sampling(&opts.sampling, diffusion.diffusion_steps),
+                    )?,
+                    loop_kind: b.head_sampler,
+                    pull: b.head_context_pull.unwrap_or(0.0),
                     diffusion,
                     noise,
                     mean: b.head_mean.unwrap_or(bundle::HDTF_HEAD_MEAN),
@@ -278,7 +288,10 @@ impl Holistic {
     pub fn set_sampling(&mut self, sampling: Sampling) -> Result<()> {
         let face = Sampler::new(&self.face.diffusion, &sampling)?;
         let head = match &self.head {
-            Some(h) => Some(Sampler::new(&h.diffusion, &sampling)?),
+            Some(h) => Some(Sampler::new(
+                &h.diffusion,
+                &h.loop_kind.sampling(&sampling, h.diffusion.diffusion_steps),
+            )?),
             None => None,
         };
         self.face.sampler = face;
@@ -398,7 +411,8 @@ impl Holistic {
                     let mut clean = vec![0f32; frames * 3];
                     for j in (0..frames).filter(|&j| head_known[j]) {
                         for a in 0..3 {
-                            clean[j * 3 + a] = (row(j)[neck.start + a] - h.mean[a]) / h.std[a];
+                            clean[j * 3 + a] =
+                                (1.0 - h.pull) * (row(j)[neck.start + a] - h.mean[a]) / h.std[a];
                         }
                     }
                     Some(HeadGuide::frames(

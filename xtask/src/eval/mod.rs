@@ -581,7 +581,14 @@ struct SeedScores {
     off_beats: BeatScores,
     pred_necks: Vec<Vec<[f64; 3]>>,
     offline_s: f64,
-    stream: Option<(LipScores, BeatScores, Vec<Vec<[f64; 3]>>)>,
+    stream: Option<StreamScores>,
+}
+
+/// What the streaming engine sent, scored: lips, head beats, and the neck tracks.
+struct StreamScores {
+    lips: LipScores,
+    beats: BeatScores,
+    necks: Vec<Vec<[f64; 3]>>,
 }
 
 /// Renders every clip offline with `a.seed` into `dir` (and streams it into
@@ -620,7 +627,11 @@ fn score_seed(a: &EvalArgs, targets: &[Target], fit: &EnergyFit, dir: &Path) -> 
             st_necks.push(neck);
             eprintln!("eval: streamed {} seed {}", t.id, a.seed);
         }
-        Some((st, st_beats, st_necks))
+        Some(StreamScores {
+            lips: st,
+            beats: st_beats,
+            necks: st_necks,
+        })
     };
     Ok(SeedScores {
         off,
@@ -646,7 +657,7 @@ impl SeedScores {
             stream: self
                 .stream
                 .as_ref()
-                .map(|(st, b, _)| [st.jaw_pearson(), st.recall(), b.model_ba()]),
+                .map(|s| [s.lips.jaw_pearson(), s.lips.recall(), s.beats.model_ba()]),
         }
     }
 }
@@ -811,7 +822,11 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     // Streaming engine on the same clips.
     let streaming = match &first.stream {
         None => Value::Null,
-        Some((st, st_beats, _)) => {
+        Some(StreamScores {
+            lips: st,
+            beats: st_beats,
+            ..
+        }) => {
             let rel = |s: f64, o: f64| streaming::relative_difference(s, o);
             let within = |r: Option<f64>| r.map(|r| r.abs() <= 0.10);
             let jaw = rel(st.jaw_pearson(), off.jaw_pearson());
@@ -912,7 +927,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             "target_neck_std_rad": neck_std(&target_necks),
             "beat_alignment": off_beats.report(a),
             "offline": head::figures(pred_necks, &target_necks, range.as_ref()),
-            "streaming": first.stream.as_ref().map(|(_, _, n)| head::figures(n, &target_necks, range.as_ref())),
+            "streaming": first.stream.as_ref().map(|s| head::figures(&s.necks, &target_necks, range.as_ref())),
             "long_stream": long_stream,
         },
         "diversity": {
