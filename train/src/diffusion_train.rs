@@ -225,41 +225,13 @@ impl TrainConfig {
         }
         super::ema::check_decay(self.ema_decay, "EMA decay")?;
         super::ema::check_decay(self.head_decay(), "the head's EMA decay")?;
-        let f = self.face_multiple();
-        if !self.window.is_multiple_of(f) {
-            return bad(format!(
-                "face window {} must be a multiple of {f}",
-                self.window
-            ));
-        }
-        if self.window_min != 0
-            && (self.window_min < 2
-                || self.window_min > self.window
-                || !self.window_min.is_multiple_of(f))
-        {
-            return bad(format!(
-                "shortest face window {} must be a multiple of {f} from 2 to the window {}",
-                self.window_min, self.window
-            ));
-        }
-        let f = self.head_multiple();
-        if !self.head_window.is_multiple_of(f) {
-            return bad(format!(
-                "head window {} must be a multiple of {f}",
-                self.head_window
-            ));
-        }
-        if self.head_window_min != 0
-            && (self.head_window_min < 2
-                || self.head_window_min > self.head_window
-                || !self.head_window_min.is_multiple_of(f))
-        {
-            return bad(format!(
-                "shortest head window {} must be a multiple of {f} from 2 to the head window {}",
-                self.head_window_min, self.head_window
-            ));
-        }
-        Ok(())
+        check_windows("face", self.window, self.window_min, self.face_multiple())?;
+        check_windows(
+            "head",
+            self.head_window,
+            self.head_window_min,
+            self.head_multiple(),
+        )
     }
 
     /// Head windows must be multiples of this (2^levels of the head U-Net).
@@ -293,6 +265,21 @@ impl TrainConfig {
             clip_range: None,
         }
     }
+}
+
+/// A part's window and shortest window (0: none) against its frame multiple `f`.
+fn check_windows(part: &str, window: usize, min: usize, f: usize) -> Result<()> {
+    if !window.is_multiple_of(f) {
+        return Err(Error::InvalidInput(format!(
+            "{part} window {window} must be a multiple of {f}"
+        )));
+    }
+    if min != 0 && (min < 2 || min > window || !min.is_multiple_of(f)) {
+        return Err(Error::InvalidInput(format!(
+            "shortest {part} window {min} must be a multiple of {f} from 2 to the {part} window {window}"
+        )));
+    }
+    Ok(())
 }
 
 /// The head's x0 clamp in standard deviations of the training poses: the corpus's neck angles

@@ -882,22 +882,29 @@ mod tests {
         }
     }
 
-    #[test]
-    fn shaping_scales_the_motion_and_holds_the_head() {
+    /// The frames a one-second run sends with `shaping`, over a jaw + neck layout whose model
+    /// writes each frame's index into every channel.
+    fn shaped(shaping: Shaping) -> Vec<Frame> {
         use facecast_protocol::Group;
         let layout = Arc::new(Layout::new(vec![Group::Jaw, Group::Neck]).unwrap());
         let mut r = runner_for(layout);
-        r.set_shaping(Shaping {
-            gain: 0.5,
-            head: false,
-            head_gain: 1.0,
-        });
+        r.set_shaping(shaping);
         let mut src = Script::new(vec![(Event::Audio { arrival: None }, SECOND)]);
         run(&mut r, &mut src, &AtomicBool::new(false), &mut Fixed).unwrap();
         let (_, parts) = r.finish(&src);
         let rec = parts.recorder.unwrap().into_recording();
         assert_eq!(rec.frames().len(), 30);
-        for f in rec.frames() {
+        rec.frames().to_vec()
+    }
+
+    #[test]
+    fn shaping_scales_the_motion_and_holds_the_head() {
+        let frames = shaped(Shaping {
+            gain: 0.5,
+            head: false,
+            head_gain: 1.0,
+        });
+        for f in frames {
             let k = f.index() as f32;
             assert_eq!(f.group(GroupKind::Jaw).unwrap(), &[0.5 * k; 3]);
             assert_eq!(f.group(GroupKind::Neck).unwrap(), &[0.0; 3]);
@@ -906,20 +913,12 @@ mod tests {
 
     #[test]
     fn head_gain_scales_the_head_alone_on_top_of_the_gain() {
-        use facecast_protocol::Group;
-        let layout = Arc::new(Layout::new(vec![Group::Jaw, Group::Neck]).unwrap());
-        let mut r = runner_for(layout);
-        r.set_shaping(Shaping {
+        let frames = shaped(Shaping {
             gain: 0.5,
             head: true,
             head_gain: 0.25,
         });
-        let mut src = Script::new(vec![(Event::Audio { arrival: None }, SECOND)]);
-        run(&mut r, &mut src, &AtomicBool::new(false), &mut Fixed).unwrap();
-        let (_, parts) = r.finish(&src);
-        let rec = parts.recorder.unwrap().into_recording();
-        assert_eq!(rec.frames().len(), 30);
-        for f in rec.frames() {
+        for f in frames {
             let k = f.index() as f32;
             assert_eq!(f.group(GroupKind::Jaw).unwrap(), &[0.5 * k; 3]);
             assert_eq!(f.group(GroupKind::Neck).unwrap(), &[0.125 * k; 3]);
