@@ -420,7 +420,7 @@ fn motion(ui: &mut Ui, params: &FacecastParams, setter: &ParamSetter, view: &mut
             ui,
             setter,
             view,
-            "head amount",
+            "head_amount",
             &params.head_amount,
             "How far the head moves when it is on (1: as the model moves it)",
         );

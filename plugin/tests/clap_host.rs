@@ -14,7 +14,7 @@ use clap_util::*;
 use common::*;
 use facecast_engine::Preset;
 use facecast_plugin::latency_samples;
-use facecast_protocol::osc::{NtpTime, Profile};
+use facecast_protocol::osc::{DecodedFrame, NtpTime, Profile};
 
 fn entry() -> PluginEntry {
     entry_at(&clap_bundle())
@@ -61,6 +61,7 @@ fn clap_descriptor_ports_params_latency_and_state() {
             "Expressiveness",
             "Gaze",
             "Guidance scale",
+            "Head amount",
             "Head motion",
             "OSC port",
             "Precision bf16 (AMX)",
@@ -107,6 +108,7 @@ fn clap_descriptor_ports_params_latency_and_state() {
         ("OSC port", port_norm(39539)),
         ("Guidance scale", 0.35),
         ("Head motion", 0.0),
+        ("Head amount", 0.3),
         ("Expressiveness", 0.75),
         ("Diffusion steps", 6.0 / 99.0), // 1 (the preset's) to 100
     ]);
@@ -427,4 +429,45 @@ fn clap_blinks_come_from_the_engines_rig_chain() {
         (1..=12).contains(&on_blinks),
         "on: {on_blinks} blinks in {seconds} s"
     );
+}
+
+/// Head amount scales the head's rotations the plugin sends and nothing else: an offline bounce
+/// of the same speech at amounts 1 and 0.5 (same seed, so the same motion) sends exactly half
+/// the neck pose and the same ARKit weights.
+#[test]
+fn head_amount_scales_the_neck_it_sends() {
+    let entry = entry();
+    let rate = 48_000u32;
+    let input = stereo(&speech(rate, 3.0));
+    let n = input[0].len();
+    let bounce = |amount: f64| {
+        let rx = Receiver::start(Profile::Flame, "head-amount");
+        let mut p = Plugin::new(&entry);
+        with_text(&mut p, "head-amount", "");
+        p.set(&[
+            ("OSC port", port_norm(rx.port)),
+            ("Profile", 1.0 / 3.0), // FLAME: the neck travels as it is
+            ("Preset", 0.5),
+            ("Head amount", amount / 2.0), // 0 to 2
+        ]);
+        p.set_offline(true);
+        run(&mut p, rate, 4096, &input, &|at| Some(at as i64));
+        let want = frames_for(n, rate) as usize;
+        let frames = rx.wait_for(want, Duration::from_secs(60));
+        assert_eq!(frames.len(), want, "amount {amount}: frames received");
+        frames
+    };
+    let (full, half) = (bounce(1.0), bounce(0.5));
+    let group = |f: &DecodedFrame, name: &str| f.frame.group_by_name(name).unwrap().to_vec();
+    let mut moved = 0.0f32;
+    for (a, b) in full.iter().zip(&half) {
+        assert_eq!(a.frame.index(), b.frame.index());
+        let (na, nb) = (group(a, "neck"), group(b, "neck"));
+        for (x, y) in na.iter().zip(&nb) {
+            assert_eq!(*y, 0.5 * x, "frame {}", a.frame.index());
+        }
+        moved = moved.max(na.iter().fold(0.0, |m, v| m.max(v.abs())));
+        assert_eq!(group(a, "arkit"), group(b, "arkit"), "the face is the same");
+    }
+    assert!(moved > 1e-3, "the head moved: {moved}");
 }

@@ -326,7 +326,8 @@ fn vst3_class_buses_params_latency_and_state() {
     }
     let mut names: Vec<&str> = p.params.keys().map(|s| s.as_str()).collect();
     names.sort();
-    assert_eq!(names.len(), 15, "{names:?}");
+    assert_eq!(names.len(), 16, "{names:?}");
+    assert!(names.contains(&"Head amount"));
     assert!(names.contains(&"Preset") && names.contains(&"OSC port") && names.contains(&"Style"));
     assert!(names.contains(&"Precision bf16 (AMX)"));
     // The rig chain's switches.
