@@ -114,7 +114,7 @@ impl WindowSize {
     /// The size a new instance opens its window at: every setting and the status fit.
     pub const DEFAULT: WindowSize = WindowSize {
         width: 900.0,
-        height: 690.0,
+        height: 720.0,
         zoom: 1.0,
     };
     /// The smallest the window may be made.
