@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use common::{facecast, model_dir};
+use common::{facecast, facecast_fails, facecast_output, model_dir};
 
 use facecast_protocol::osc::{Decoder, OscConfig};
 use facecast_protocol::{GroupKind, Recording};
@@ -110,23 +110,17 @@ fn render_cuts_long_clips_into_the_windows_asked_for() {
         .frames()
         .iter()
         .all(|f| f.values().iter().all(|v| v.is_finite())));
-    let o = Command::new(env!("CARGO_BIN_EXE_facecast"))
-        .args([
-            "render",
-            w,
-            "-o",
-            "/dev/null",
-            "--model",
-            b,
-            "--window",
-            "1",
-        ])
-        .env_remove("RUST_BACKTRACE")
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("--window 1"), "{err}");
-    assert!(!err.contains("panicked"), "{err}");
+    let err = facecast_fails(&[
+        "render",
+        w,
+        "-o",
+        "/dev/null",
+        "--model",
+        b,
+        "--window",
+        "1",
+    ]);
+    assert!(err.contains("--window 1"), "{err}");
 }
 
 /// `--head-gain` scales the head's rotations alone, offline and streamed, and nothing else.
@@ -164,10 +158,8 @@ fn head_gain_scales_the_neck_and_leaves_the_face() {
             } else {
                 args.extend(["--fast", "--quiet", "--to", "127.0.0.1:9", "--record", o]);
             }
-            let _ = Command::new(env!("CARGO_BIN_EXE_facecast"))
-                .args(&args)
-                .output()
-                .unwrap();
+            // Sends to the closed port 9 fail; the recording is what is compared.
+            let _ = facecast_output(&args);
             runs.push(neck_and_rest(&out));
         }
         let (one, half, zero) = (&runs[0], &runs[1], &runs[2]);
@@ -187,22 +179,18 @@ fn head_gain_scales_the_neck_and_leaves_the_face() {
         assert_eq!(one.1, half.1, "{command}: the face is the same");
         assert_eq!(one.1, zero.1, "{command}: the face is the same");
     }
-    let o = Command::new(env!("CARGO_BIN_EXE_facecast"))
-        .args([
-            "render",
-            w,
-            "-o",
-            "/dev/null",
-            "--model",
-            b,
-            "--head-gain",
-            "5",
-        ])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = facecast_fails(&[
+        "render",
+        w,
+        "-o",
+        "/dev/null",
+        "--model",
+        b,
+        "--head-gain",
+        "5",
+    ]);
     assert!(
-        !o.status.success() && err.contains("--head-gain") && err.contains("0..=4"),
+        err.contains("--head-gain") && err.contains("0..=4"),
         "{err}"
     );
 }

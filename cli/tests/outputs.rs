@@ -11,30 +11,14 @@ mod common;
 use std::io::Write;
 use std::net::UdpSocket;
 use std::path::Path;
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use facecast_protocol::osc::{Decoder, OscConfig};
 use facecast_protocol::Recording;
 
-/// `facecast ARGS`, whatever its exit status.
-fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_facecast"))
-        .args(args)
-        .env_remove("RUST_BACKTRACE")
-        .output()
-        .expect("run facecast")
-}
-
-/// `facecast ARGS`, which must fail; its stderr.
-fn fails(args: &[&str]) -> String {
-    let o = run(args);
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert!(!o.status.success(), "facecast {args:?} succeeded:\n{err}");
-    assert!(!err.contains("panicked"), "{err}");
-    err
-}
+use common::{facecast_fails as fails, facecast_output as run};
 
 /// `facecast ARGS`, which must succeed.
 fn ok(args: &[&str]) {

@@ -25,6 +25,24 @@ pub fn facecast(args: &[&str]) -> std::process::Output {
     out
 }
 
+/// `facecast ARGS`, whatever its exit status.
+pub fn facecast_output(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_facecast"))
+        .args(args)
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .expect("run facecast")
+}
+
+/// `facecast ARGS`, which must fail without a panic; its stderr.
+pub fn facecast_fails(args: &[&str]) -> String {
+    let o = facecast_output(args);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!o.status.success(), "facecast {args:?} succeeded:\n{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    err
+}
+
 const DIFFUSION: &str = "diffusion:\n  target: diffusion.motiondiffuse_w_cust_noise_losses.GaussianDiffusion\n  params:\n    noise_schedule: cosine\n    diffusion_steps: 10\n    model_mean_type: START_X\n    model_var_type: FIXED_SMALL\n";
 
 /// Converted fixture models and their bundle in a fresh folder, and `speech.wav` (2.2 s, 44.1 kHz stereo).

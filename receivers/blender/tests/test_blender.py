@@ -22,6 +22,9 @@ from bpy_extras.object_utils import world_to_camera_view
 from mathutils import Vector
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+import checks  # noqa: E402 (the tally shared with the other Blender-side scripts)
+from checks import check, failures  # noqa: E402
 ROOT = os.path.normpath(os.path.join(HERE, "..", "..", ".."))
 sys.path.insert(0, os.path.dirname(HERE))
 
@@ -37,18 +40,7 @@ FIXTURES = os.path.join(ROOT, "receivers", "fixtures")
 SPEECH = os.path.join(ROOT, "assets", "speech", "hello.wav")
 os.makedirs(OUT, exist_ok=True)
 
-passed = 0
-failures = []
 figures = {}
-
-
-def check(cond, what):
-    global passed
-    if cond:
-        passed += 1
-    else:
-        failures.append(what)
-        print("FAIL:", what)
 
 
 def f32(x):
@@ -420,5 +412,5 @@ except Exception:
 print("\nBlender %s" % bpy.app.version_string)
 for k, v in figures.items():
     print("  %s: %s" % (k, v))
-print("blender: %d passed, %d failed" % (passed, len(failures)))
+print("blender: %d passed, %d failed" % (checks.passed, len(failures)))
 sys.exit(1 if failures else 0)

@@ -13,20 +13,12 @@ import bpy
 import addon_utils  # after bpy: the bpy module (PyPI) puts Blender's modules on sys.path
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+import checks  # noqa: E402 (the tally shared with the other Blender-side scripts)
+from checks import check, failures  # noqa: E402
 FIXTURE = os.path.normpath(os.path.join(HERE, "..", "..", "fixtures", "hello.json"))
 ZIP = sys.argv[sys.argv.index("--") + 1]
 
-failures = []
-passed = 0
-
-
-def check(cond, what):
-    global passed
-    if cond:
-        passed += 1
-    else:
-        failures.append(what)
-        print("FAIL:", what)
 
 
 try:
@@ -67,5 +59,5 @@ except Exception:
     traceback.print_exc()
     failures.append("exception")
 
-print("install (Blender %s): %d passed, %d failed" % (bpy.app.version_string, passed, len(failures)))
+print("install (Blender %s): %d passed, %d failed" % (bpy.app.version_string, checks.passed, len(failures)))
 sys.exit(1 if failures else 0)
