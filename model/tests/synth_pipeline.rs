@@ -341,8 +341,9 @@ fn a_bundle_offline_steps_sets_the_render_steps() {
 }
 
 /// The bundle's head loop: `head_sampler: ddim` samples the head (not the face) with DDIM on the
-/// face's steps, and `head_context_pull` changes what follows in-painted head frames while the
-/// kept frames stay exact; a pull outside 0..=0.5 is refused by name.
+/// face's steps, and `head_context_pull` changes what follows the frames a window continues from
+/// (a long render's overlap), not what follows a user's keyframes, while kept frames stay exact;
+/// a pull outside 0..=0.5 is refused by name.
 #[test]
 fn the_bundle_chooses_the_heads_loop_and_pulls_its_context() {
     use facecast_model::synth::bundle::HeadSampler;
@@ -370,11 +371,12 @@ fn the_bundle_chooses_the_heads_loop_and_pulls_its_context() {
     let frames = 66;
     let head_of = |v: &[f32]| -> Vec<f32> { v.chunks(33).flat_map(|f| f[30..].to_vec()).collect() };
     let face_of = |v: &[f32]| -> Vec<f32> { v.chunks(33).flat_map(|f| f[..30].to_vec()).collect() };
-    let run = |b: &Bundle, edit: Option<(&[f32], &Keep)>| {
+    let run_in = |b: &Bundle, edit: Option<(&[f32], &Keep)>, o: RenderOptions| {
         b.write(&path).unwrap();
         let synth = Holistic::load(&path, opts(3)).unwrap();
-        render(&synth, &audio, edit, RenderOptions::default(), None).unwrap()
+        render(&synth, &audio, edit, o, None).unwrap()
     };
+    let run = |b: &Bundle, edit| run_in(b, edit, RenderOptions::default());
     let ancestral = run(&b0, None);
     let mut b = b0.clone();
     b.head_sampler = HeadSampler::Ddim;
@@ -385,8 +387,8 @@ fn the_bundle_chooses_the_heads_loop_and_pulls_its_context() {
         "the face's loop is its own"
     );
     assert_ne!(head_of(&ancestral), head_of(&ddim), "the head ran DDIM");
-    // Head keyframes every 10 frames: kept exactly, with and without the pull; what lies
-    // between them follows the pulled keyframes.
+    // Head keyframes every 10 frames (one window): kept exactly and followed as they are, with
+    // and without the pull.
     let keep = Keep {
         face: vec![false; frames],
         head: (0..frames).map(|f| f % 10 == 0).collect(),
@@ -404,7 +406,22 @@ fn the_bundle_chooses_the_heads_loop_and_pulls_its_context() {
             &ancestral[f * 33 + 30..f * 33 + 33]
         );
     }
-    assert_ne!(head_of(&plain), head_of(&pulled));
+    assert_eq!(
+        head_of(&plain),
+        head_of(&pulled),
+        "keyframes are not pulled"
+    );
+    // Windows of 32 frames overlapping by 8: each continues from the last, pulled.
+    let short = RenderOptions {
+        max_window: 32,
+        overlap: 8,
+    };
+    let pulled = run_in(&b, None, short);
+    b.head_context_pull = None;
+    let plain = run_in(&b, None, short);
+    assert_eq!(face_of(&plain), face_of(&pulled));
+    assert_ne!(head_of(&plain), head_of(&pulled), "the overlap is pulled");
+    b.head_context_pull = Some(0.5);
     for bad in [0.7f32, -0.1] {
         b.head_context_pull = Some(bad);
         b.write(&path).unwrap();

@@ -4,6 +4,8 @@
 //!   the offline frames of the audio received so far (≤ 1e-5 relative), on the tiny
 //!   fixtures and on a real-sized random base model fed espeak-ng speech.
 //! * 30 fps frames sit at the fixed positions k·5/3 and the windows carry their indices.
+//! * With floors (`StatsFloor`), a −60 dBFS noise floor before and long after speech stays as
+//!   far under the speech as offline sees it, and the speech's own frames are left alone.
 //! * `window_edge_error_report` (ignored; run by hand) prints the transformer's error
 //!   against window length and the effect of the statistics span.
 
@@ -12,10 +14,10 @@ use common::{data, max_abs};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
-use facecast_engine::audio::{load_for_model, ChannelSelect};
+use facecast_engine::audio::{load_for_model, pink_noise, ChannelSelect};
 use facecast_model::models::wav2vec2::{
-    normalize_audio, random_checkpoint, resample_fixed_positions, FrameRate, StreamConfig,
-    Wav2Vec2Config, Wav2Vec2Model, Wav2Vec2Stream,
+    normalize_audio, random_checkpoint, resample_fixed_positions, FrameRate, StatsFloor,
+    StreamConfig, Wav2Vec2Config, Wav2Vec2Model, Wav2Vec2Stream,
 };
 
 fn rel_err(got: &[f32], want: &[f32]) -> f32 {
@@ -35,6 +37,7 @@ fn exact_cfg(window: usize, hop: usize, rate: FrameRate) -> StreamConfig {
         rate,
         stats_span_s: None,
         normalize_input: false,
+        floor: None,
     }
 }
 
@@ -265,6 +268,95 @@ fn base_size_stream_on_speech_matches_offline_cnn() {
     assert!(max_abs(&off, &w.last_hidden_state) <= 1e-5);
 }
 
+/// The stream's CNN frames of `audio` pushed in 0.1 s blocks, 10 s statistics span.
+fn streamed_cnn(model: &Wav2Vec2Model, audio: &[f32], floor: Option<StatsFloor>) -> Vec<f32> {
+    let cfg = StreamConfig {
+        window: 1,
+        hop: 1,
+        rate: FrameRate::Cnn,
+        stats_span_s: Some(10.0),
+        normalize_input: true,
+        floor,
+    };
+    let mut st = Wav2Vec2Stream::new(model, cfg).unwrap();
+    audio
+        .chunks(1600)
+        .flat_map(|b| st.push_features(model, b).unwrap().cnn)
+        .collect()
+}
+
+#[test]
+fn floors_keep_a_noise_floor_as_far_under_speech_as_offline() {
+    // The default encoder: group norm, trained weights.
+    let model = Wav2Vec2Model::from_pretrained_dir(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/default/wav2vec2"),
+    )
+    .unwrap();
+    let path = std::env::temp_dir().join(format!("facecast_w2v_floor_{}.wav", std::process::id()));
+    let st = std::process::Command::new("espeak-ng")
+        .arg("-w")
+        .arg(&path)
+        .arg(TEXT)
+        .status()
+        .expect("espeak-ng is needed for this test (Debian package espeak-ng)");
+    assert!(st.success(), "espeak-ng failed");
+    let speech = load_for_model(&path, ChannelSelect::Downmix).unwrap();
+    let _ = std::fs::remove_file(&path);
+    // Speech at −23 dBFS RMS over 3 s of noise before it and 25 s after, all at −60 dBFS.
+    let rms = (speech.iter().map(|v| (v * v) as f64).sum::<f64>() / speech.len() as f64).sqrt();
+    let g = (10f64.powf(-23.0 / 20.0) / rms) as f32;
+    let (lead, tail) = (3 * 16_000, 25 * 16_000);
+    let floor = 10f32.powf(-60.0 / 20.0);
+    let mut audio: Vec<f32> = pink_noise(lead + speech.len() + tail, 1)
+        .iter()
+        .map(|v| v * floor)
+        .collect();
+    for (a, s) in audio[lead..].iter_mut().zip(&speech) {
+        *a += s * g;
+    }
+    let (offline, frames) = model
+        .cnn_features_slice(&normalize_audio(&audio).unwrap())
+        .unwrap();
+    // The speech's own reference: the utterance offline, its lead and half a second after it
+    // (a long noise tail dilutes the whole clip's statistics).
+    let utterance = &audio[..lead + speech.len() + 8000];
+    let (spoken, _) = model
+        .cnn_features_slice(&normalize_audio(utterance).unwrap())
+        .unwrap();
+    let c = model.cnn_dim();
+    let floored = streamed_cnn(&model, &audio, Some(StatsFloor::default()));
+    let plain = streamed_cnn(&model, &audio, None);
+    assert_eq!((floored.len(), plain.len()), (frames * c, frames * c));
+    // Median per-frame relative distance to a reference over a span of seconds (50 Hz).
+    let err = |x: &[f32], reference: &[f32], from_s: f64, to_s: f64| {
+        let (a, b) = ((from_s * 50.0) as usize * c, (to_s * 50.0) as usize * c);
+        median(
+            row_stats(&x[a..b], &reference[a..b], c)
+                .iter()
+                .map(|r| r.0)
+                .collect(),
+        )
+    };
+    let end = 3.0 + speech.len() as f64 / 16_000.0;
+    let spans = [
+        ("before", 0.5, 3.0, &offline),
+        ("speech", 3.0, end, &spoken),
+        ("late tail", end + 12.0, end + 25.0, &offline),
+    ];
+    let mut e = Vec::new();
+    for (name, a, b, reference) in spans {
+        let (f, p) = (err(&floored, reference, a, b), err(&plain, reference, a, b));
+        println!("{name}: distance to offline, floored {f:.3}, plain {p:.3}");
+        e.push((f, p));
+    }
+    // Without floors the noise is normalised up to speech level; with them it stays close to
+    // what offline makes of it.
+    assert!(e[0].0 < 0.5 * e[0].1, "before speech: {:?}", e[0]);
+    assert!(e[2].0 < 0.5 * e[2].1, "long after speech: {:?}", e[2]);
+    // The speech itself is as close to offline as without floors.
+    assert!(e[1].0 <= e[1].1 + 0.02, "speech: {:?}", e[1]);
+}
+
 fn row_stats(a: &[f32], b: &[f32], c: usize) -> Vec<(f32, f32)> {
     a.chunks(c)
         .zip(b.chunks(c))
@@ -313,6 +405,7 @@ fn window_edge_error_report() {
             rate: FrameRate::Cnn,
             stats_span_s: span,
             normalize_input: false,
+            floor: None,
         };
         let mut st = Wav2Vec2Stream::new(&model, cfg).unwrap();
         let mut got = Vec::new();

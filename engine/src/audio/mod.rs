@@ -6,6 +6,7 @@ mod file;
 #[cfg(feature = "live")]
 pub mod live;
 mod mix;
+mod noise;
 mod resample;
 mod sanitize;
 
@@ -14,6 +15,7 @@ pub use file::{
     STDIN_PATH,
 };
 pub use mix::{to_mono, ChannelSelect};
+pub use noise::pink_noise;
 pub use resample::{resample_offline, StreamResampler};
 pub use sanitize::{sanitize, SanitizeStats};
 

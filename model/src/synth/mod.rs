@@ -53,7 +53,8 @@ struct Head {
     sampler: Sampler,
     /// The bundle's choice of loop for the head ([`bundle::HeadSampler`]).
     loop_kind: bundle::HeadSampler,
-    /// [`Bundle::head_context_pull`]: the known frames are scaled by `1 − pull` (standardised).
+    /// [`Bundle::head_context_pull`]: kept frames that continue an earlier window are scaled by
+    /// `1 − pull` (standardised) in the guidance.
     pull: f32,
     noise: NoiseConfig,
     mean: [f32; 3],
@@ -323,14 +324,19 @@ impl Holistic {
     ///
     /// `feat`: `(1, frames, ch)` audio features. `reference`: `frames × layout.len()` values, read
     /// only where a mask is set: `face_known[j]` keeps frame j's face channels (the face model
-    /// in-paints them), `head_known[j]` keeps its neck pose (SGDiff guidance). `seed` fixes this
-    /// window's noise. Returns `frames × layout.len()` values; kept values come back exactly.
+    /// in-paints them), `head_known[j]` keeps its neck pose (SGDiff guidance). `head_context[j]`
+    /// marks kept poses that continue an earlier window (a stream's or a long render's): the
+    /// guidance draws those toward the mean pose by the bundle's `head_context_pull`, which keeps
+    /// a stream from drifting; a user's keyframes guide as they are. `seed` fixes this window's
+    /// noise. Returns `frames × layout.len()` values; kept values come back exactly.
+    #[allow(clippy::too_many_arguments)]
     pub fn sample_window(
         &self,
         feat: &Tensor,
         reference: &[f32],
         face_known: &[bool],
         head_known: &[bool],
+        head_context: &[bool],
         seed: u64,
         progress: Option<&mut dyn FnMut(usize, usize)>,
     ) -> Result<Vec<f32>> {
@@ -342,10 +348,14 @@ impl Holistic {
                 self.multiple
             )));
         }
-        if head_known.len() != frames || reference.len() != frames * ch {
+        if head_known.len() != frames
+            || head_context.len() != frames
+            || reference.len() != frames * ch
+        {
             return Err(Error::InvalidInput(format!(
-                "window of {frames} frames: {} head flags and {} reference values given (need {frames} and {})",
+                "window of {frames} frames: {} head flags, {} head context flags and {} reference values given (need {frames}, {frames} and {})",
                 head_known.len(),
+                head_context.len(),
                 reference.len(),
                 frames * ch
             )));
@@ -410,9 +420,10 @@ impl Holistic {
                 let guide = if head_known.iter().any(|&k| k) {
                     let mut clean = vec![0f32; frames * 3];
                     for j in (0..frames).filter(|&j| head_known[j]) {
+                        let keep = if head_context[j] { 1.0 - h.pull } else { 1.0 };
                         for a in 0..3 {
                             clean[j * 3 + a] =
-                                (1.0 - h.pull) * (row(j)[neck.start + a] - h.mean[a]) / h.std[a];
+                                keep * (row(j)[neck.start + a] - h.mean[a]) / h.std[a];
                         }
                     }
                     Some(HeadGuide::frames(

@@ -109,6 +109,7 @@ pub fn render(
         let mut reference = vec![0f32; w * ch];
         let mut face_known = vec![false; w];
         let mut head_known = vec![false; w];
+        let mut head_context = vec![false; w];
         for j in 0..w {
             let f = start + j;
             if f < total {
@@ -123,13 +124,22 @@ pub fn render(
                 reference[j * ch..(j + 1) * ch].copy_from_slice(&out[f * ch..(f + 1) * ch]);
                 face_known[j] = true;
                 head_known[j] = true;
+                head_context[j] = true;
             }
         }
         let seed = synth
             .options()
             .seed
             .wrapping_add((k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        let v = synth.sample_window(&feat, &reference, &face_known, &head_known, seed, None)?;
+        let v = synth.sample_window(
+            &feat,
+            &reference,
+            &face_known,
+            &head_known,
+            &head_context,
+            seed,
+            None,
+        )?;
         let upto = (start + w).min(total);
         out[start * ch..upto * ch].copy_from_slice(&v[..(upto - start) * ch]);
         if let Some(p) = progress.as_deref_mut() {

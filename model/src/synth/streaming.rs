@@ -10,7 +10,7 @@ use facecast_protocol::Layout;
 
 use super::Holistic;
 use crate::diffusion::sampler::{Sampling, StepSubset};
-use crate::models::wav2vec2::{FrameRate, StreamConfig, Wav2Vec2Stream};
+use crate::models::wav2vec2::{FrameRate, StatsFloor, StreamConfig, Wav2Vec2Stream};
 use crate::{Error, Result};
 use facecast_engine::{WindowModel, WindowRequest};
 
@@ -89,6 +89,7 @@ impl StreamingSynth {
                 rate: FrameRate::Video { fps: 30 },
                 stats_span_s: Some(o.stats_span_s),
                 normalize_input: true,
+                floor: Some(StatsFloor::default()),
             },
         )
     }
@@ -172,7 +173,7 @@ impl StreamingSynth {
             .wrapping_add(req.window_index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let v = self
             .synth
-            .sample_window(&feat, &reference, &known, &known, seed, None)?;
+            .sample_window(&feat, &reference, &known, &known, &known, seed, None)?;
         out.copy_from_slice(&v);
         self.times.cnn_s += (t1 - t0).as_secs_f64();
         self.times.encoder_s += (t2 - t1).as_secs_f64();

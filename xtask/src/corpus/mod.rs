@@ -15,6 +15,7 @@ pub mod festival;
 pub mod head;
 pub mod motion;
 pub mod phonemes;
+pub mod real_voice;
 pub mod rng;
 pub mod styles;
 pub mod text;

@@ -33,6 +33,7 @@ use serde_json::{json, Value};
 mod beats;
 mod diversity;
 mod head;
+mod noise;
 mod streaming;
 
 #[derive(Args, Debug, Clone)]
@@ -43,6 +44,10 @@ pub struct EvalArgs {
     /// Dataset folder (DATASET.md).
     #[arg(long)]
     pub data: PathBuf,
+    /// Dataset whose train split fits the energy baseline (default: --data; a test-only dataset
+    /// such as `cargo xtask real-voice`'s has none).
+    #[arg(long)]
+    pub baseline_data: Option<PathBuf>,
     /// Split to evaluate (train, validation, test, test_voice).
     #[arg(long, default_value = "test")]
     pub split: Split,
@@ -113,6 +118,10 @@ pub struct EvalArgs {
     /// at `--stream-preset`) and report the head's mean and spread per five minutes (0: off).
     #[arg(long, default_value_t = 0.0)]
     pub long_stream_minutes: f64,
+    /// Also run the noise test (`noise`) with pink noise at these levels, dBFS RMS (repeat or
+    /// comma-separate; none: off).
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    pub noise_dbfs: Vec<f64>,
     /// The facecast binary.
     #[arg(long, default_value = "target/release/facecast")]
     pub facecast: PathBuf,
@@ -237,9 +246,20 @@ fn render(
 /// `facecast COMMAND` on the clip's audio with the model options every eval run shares: the
 /// model, the seed, the guidance (else the bundle's) and the clip's style.
 fn facecast_on(a: &EvalArgs, command: &str, t: &Target, guidance: Option<f64>) -> Command {
+    facecast_with(a, command, &t.wav, t, guidance)
+}
+
+/// As [`facecast_on`], on other audio (made from the clip) in the clip's style.
+fn facecast_with(
+    a: &EvalArgs,
+    command: &str,
+    wav: &Path,
+    t: &Target,
+    guidance: Option<f64>,
+) -> Command {
     let mut cmd = Command::new(&a.facecast);
     cmd.arg(command)
-        .arg(&t.wav)
+        .arg(wav)
         .arg("--model")
         .arg(&a.model)
         .arg("--seed")
@@ -511,6 +531,12 @@ fn neck_std(tracks: &[Vec<[f64; 3]>]) -> f64 {
 fn energy_fit(data: &Path) -> Result<EnergyFit> {
     // Least squares jawOpen ≈ α·rms + β on the clean train clips.
     let train = clips(data, Split::Train)?;
+    if train.is_empty() {
+        bail!(
+            "{} has no train split to fit the energy baseline on (--baseline-data names one)",
+            data.display()
+        );
+    }
     let (mut sx, mut sy, mut sxx, mut sxy, mut n) = (0f64, 0f64, 0f64, 0f64, 0f64);
     for c in train.iter().take(200) {
         let (lay, rows) = load(&c.motion)?;
@@ -790,7 +816,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let range = head::HeadRange::of_bundle(&a.model)?;
     std::fs::create_dir_all(&a.out)?;
     let started = std::time::Instant::now();
-    let fit = energy_fit(&a.data)?;
+    let fit = energy_fit(a.baseline_data.as_ref().unwrap_or(&a.data))?;
 
     let mut list = clips(&a.data, a.split)?;
     if list.is_empty() {
@@ -900,6 +926,11 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     } else {
         Value::Null
     };
+    let noise = if a.noise_dbfs.is_empty() {
+        Value::Null
+    } else {
+        noise::noise_test(a, &targets, &a.out)?
+    };
     let nf = off.pred.len().max(1) as f64;
     let cl = &off.closure;
     let report = json!({
@@ -937,6 +968,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             "lower_guidance_more_diverse_head": decreasing(|x| x.2),
         },
         "streaming_vs_offline": streaming,
+        "noise": noise,
         "by_seed": by_seed(&seeds),
         "seconds": {"offline": offline_s, "total": started.elapsed().as_secs_f64()},
     });

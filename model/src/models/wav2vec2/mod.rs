@@ -27,8 +27,8 @@ pub mod stream;
 pub use random::random_checkpoint;
 
 pub use stream::{
-    resample_fixed_positions, FrameRate, StreamConfig, StreamStep, StreamWindow, Wav2Vec2Stream,
-    SAMPLE_RATE,
+    resample_fixed_positions, FrameRate, StatsFloor, StreamConfig, StreamStep, StreamWindow,
+    Wav2Vec2Stream, SAMPLE_RATE,
 };
 
 use std::path::Path;

@@ -7,6 +7,14 @@
 //!   first-conv frames of the last `stats_span_s` seconds (or all history) plus the chunk's
 //!   provisional tail. With the span covering the whole history a chunk's frames equal the
 //!   offline frames of the audio received so far (tested).
+//! * Floors ([`StatsFloor`]): a stream cannot see the speech still to come, so statistics made
+//!   of a noise floor alone would scale that floor up to speech level (a live microphone before
+//!   the first sentence, or ten seconds after the last). The variances used are held levels
+//!   instead (input, and each first-GroupNorm channel): they follow the running variance up at
+//!   once and fall slowly, but only while the audio is within [`StatsFloor::gate_db`] of them, so
+//!   a pause never lowers them and a speaker who turns quieter is followed. The input level
+//!   starts at a typical speech level and never falls below an absolute floor; a channel's starts
+//!   at, and never falls below, a share of what pink noise at the normalised level gives.
 //! * Output rate: the CNN rate, or 30 fps at the fixed global CNN positions k·5/3 (base),
 //!   so streamed frames line up with each other whatever the clip length (offline
 //!   `align_corners` positions depend on the length; they differ by ≤ ⅓ CNN frame).
@@ -51,10 +59,13 @@ pub struct StreamConfig {
     /// Apply the processor normalisation with running mean/variance (needed for layer-norm
     /// models fed raw audio); `false` when the caller feeds `input_values` already.
     pub normalize_input: bool,
+    /// Lower bounds on the running variances; `None` = the statistics as they are (a stream
+    /// whose span covers all history then equals offline, see the module docs).
+    pub floor: Option<StatsFloor>,
 }
 
 impl StreamConfig {
-    /// 3DiFACE defaults: 30 fps output, 2 s window, 0.5 s hop, 10 s statistics span.
+    /// 3DiFACE defaults: 30 fps output, 2 s window, 0.5 s hop, 10 s statistics span, floors on.
     pub fn video30(window_s: f64, hop_s: f64) -> Self {
         Self {
             window: (window_s * 30.0).round() as usize,
@@ -62,7 +73,54 @@ impl StreamConfig {
             rate: FrameRate::Video { fps: 30 },
             stats_span_s: Some(10.0),
             normalize_input: true,
+            floor: Some(StatsFloor::default()),
         }
+    }
+}
+
+/// Lower bounds on a stream's running variances, so that noise between (or before) sentences
+/// is not normalised up to the level of speech.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StatsFloor {
+    /// Level the input normalisation assumes before it has heard louder audio, dBFS RMS (a
+    /// typical speech level into a microphone; the training corpus is at −23).
+    pub prior_dbfs: f64,
+    /// How fast a held level falls while the audio stays within `gate_db` of it, dB per second.
+    pub hold_decay_db_per_s: f64,
+    /// A held level falls only while the new audio is at most this far below it, dB: speech
+    /// that turned quieter, not a pause or the noise floor between sentences.
+    pub gate_db: f64,
+    /// The held input level never falls below this, dBFS RMS.
+    pub floor_dbfs: f64,
+    /// Each first-GroupNorm channel's variance floor, relative to what pink noise at the
+    /// normalised level gives (speech on the default encoder: a median 1.04 of pink's per
+    /// channel, the lowest 0.19, so 0.25 leaves speech nearly untouched).
+    pub group_norm_prior: f64,
+}
+
+impl Default for StatsFloor {
+    fn default() -> Self {
+        Self {
+            prior_dbfs: -26.0,
+            hold_decay_db_per_s: 0.5,
+            gate_db: 20.0,
+            floor_dbfs: -50.0,
+            group_norm_prior: 0.25,
+        }
+    }
+}
+
+impl StatsFloor {
+    /// `hold` after `samples` more samples of variance `new`, the span's variance now being
+    /// `span`: it falls only while the new audio is within the gate of it, and never below the
+    /// span's.
+    fn update(&self, hold: f64, span: f64, new: f64, samples: usize) -> f64 {
+        let held = if new >= hold * db_to_power(-self.gate_db) {
+            hold * db_to_power(-self.hold_decay_db_per_s * samples as f64 / SAMPLE_RATE as f64)
+        } else {
+            hold
+        };
+        held.max(span)
     }
 }
 
@@ -108,6 +166,12 @@ pub struct Wav2Vec2Stream {
     in_total: (usize, f64, f64),
     gn_hist: VecDeque<ChannelStats>,
     gn_total: ChannelStats,
+    /// Held input variance (with `cfg.floor`).
+    in_hold: f64,
+    /// First-GroupNorm variance floor and held variance per channel (with `cfg.floor`,
+    /// group-norm models).
+    gn_prior: Vec<f64>,
+    gn_hold: Vec<f64>,
     /// CNN frames from global index `cnn_start`; `cnn_end` frames computed so far.
     cnn: Vec<f32>,
     cnn_start: usize,
@@ -137,13 +201,38 @@ impl Wav2Vec2Stream {
         if cfg.stats_span_s.is_some_and(|s| s.is_nan() || s <= 0.0) {
             return Err(Error::InvalidInput("stats_span_s must be positive".into()));
         }
+        if let Some(f) = cfg.floor {
+            if !(f.prior_dbfs.is_finite()
+                && f.floor_dbfs.is_finite()
+                && f.gate_db.is_finite()
+                && f.gate_db >= 0.0
+                && f.hold_decay_db_per_s.is_finite()
+                && f.hold_decay_db_per_s >= 0.0
+                && f.group_norm_prior.is_finite()
+                && f.group_norm_prior >= 0.0)
+            {
+                return Err(Error::InvalidInput(format!(
+                    "stream statistics floor must be finite and non-negative: {f:?}"
+                )));
+            }
+        }
         let mc = model.config();
         let c0 = mc.conv_dim[0];
+        let group_norm = mc.norm()? == FeatExtractNorm::Group;
+        let gn_prior: Vec<f64> = match cfg.floor {
+            Some(f) if group_norm => pink_channel_variance(model, c0)
+                .into_iter()
+                .map(|v| v * f.group_norm_prior)
+                .collect(),
+            _ => Vec::new(),
+        };
+        let gn_hold = gn_prior.clone();
+        let in_hold = cfg.floor.map_or(0.0, |f| db_to_power(f.prior_dbfs));
         Ok(Self {
             stride: mc.total_stride(),
             extra: mc.receptive_field() - mc.total_stride().min(mc.receptive_field()),
             s0: mc.conv_stride[0],
-            group_norm: mc.norm()? == FeatExtractNorm::Group,
+            group_norm,
             c: model.cnn_dim(),
             next_emit: cfg.hop,
             cfg,
@@ -154,6 +243,9 @@ impl Wav2Vec2Stream {
             in_total: (0, 0.0, 0.0),
             gn_hist: VecDeque::new(),
             gn_total: ChannelStats::zeros(c0),
+            in_hold,
+            gn_prior,
+            gn_hold,
             cnn: Vec::new(),
             cnn_start: 0,
             cnn_end: 0,
@@ -260,7 +352,14 @@ impl Wav2Vec2Stream {
         }
         let cnt = self.in_total.0.max(1) as f64;
         let mean = self.in_total.1 / cnt;
-        let var = (self.in_total.2 / cnt - mean * mean).max(0.0);
+        let mut var = (self.in_total.2 / cnt - mean * mean).max(0.0);
+        if let Some(f) = self.cfg.floor {
+            let new = (q - s * s / n as f64) / n.max(1) as f64;
+            self.in_hold = f
+                .update(self.in_hold, var, new.max(0.0), n)
+                .max(db_to_power(f.floor_dbfs));
+            var = self.in_hold;
+        }
         let r = 1.0 / (var + 1e-7).sqrt();
         for v in x.iter_mut() {
             *v = ((*v as f64 - mean) * r) as f32;
@@ -280,6 +379,8 @@ impl Wav2Vec2Stream {
         let committed_rows = (n * self.stride / self.s0).min(c0.len() / ch);
         let committed = ChannelStats::of_rows(&c0[..committed_rows * ch], ch);
         let tail = ChannelStats::of_rows(&c0[committed_rows * ch..], ch);
+        // The new frames' own variances decide whether the held ones may fall.
+        let (_, chunk_rstd) = committed.mean_rstd(0.0);
         self.gn_total.add(&committed);
         self.gn_hist.push_back(committed);
         if let Some(span) = self.cfg.stats_span_s {
@@ -292,7 +393,23 @@ impl Wav2Vec2Stream {
         }
         let mut stats = self.gn_total.clone();
         stats.add(&tail);
-        let (m, r) = stats.mean_rstd(cnn.eps as f64);
+        let (m, mut r) = stats.mean_rstd(cnn.eps as f64);
+        if let Some(f) = self.cfg.floor {
+            let eps = cnn.eps as f64;
+            let samples = committed_rows * self.s0;
+            for (c, r) in r.iter_mut().enumerate() {
+                let chunk_var = if committed_rows == 0 {
+                    0.0
+                } else {
+                    1.0 / (chunk_rstd[c] as f64).powi(2)
+                };
+                let var = 1.0 / (*r as f64).powi(2) - eps;
+                self.gn_hold[c] = f
+                    .update(self.gn_hold[c], var, chunk_var, samples)
+                    .max(self.gn_prior[c]);
+                *r = (1.0 / (self.gn_hold[c] + eps).sqrt()) as f32;
+            }
+        }
         cnn.finish(c0, Some((&m, &r)))
     }
 
@@ -371,6 +488,19 @@ impl Wav2Vec2Stream {
     }
 }
 
+fn db_to_power(db: f64) -> f64 {
+    10f64.powf(db / 10.0)
+}
+
+/// Per-channel variance of the first conv's output for unit-RMS pink noise (2 s, a fixed seed):
+/// a speech-shaped level for the first GroupNorm before any speech has been heard.
+fn pink_channel_variance(model: &Wav2Vec2Model, channels: usize) -> Vec<f64> {
+    let x = facecast_engine::audio::pink_noise(2 * SAMPLE_RATE, 0);
+    let stats = ChannelStats::of_rows(&model.cnn.conv0_raw(&x), channels);
+    let (_, r) = stats.mean_rstd(0.0);
+    r.iter().map(|r| 1.0 / (*r as f64).powi(2)).collect()
+}
+
 /// Offline counterpart of the stream's video-rate frames: CNN frames `[l, c]` resampled to
 /// `fps` at the fixed positions `k · (SAMPLE_RATE/stride)/fps`, every k whose neighbours exist.
 pub fn resample_fixed_positions(
@@ -401,4 +531,27 @@ pub fn resample_fixed_positions(
         k += 1;
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_held_level_rises_at_once_and_falls_only_with_audio_near_it() {
+        let f = StatsFloor::default();
+        let second = SAMPLE_RATE;
+        // A louder span is followed at once, whatever one chunk's level.
+        assert_eq!(f.update(1e-4, 1e-2, 1e-6, 160), 1e-2);
+        // Audio 10 dB under the level (within the 20 dB gate): it falls 0.5 dB in a second,
+        // down to the span's level at most.
+        let held = f.update(1e-2, 1e-4, 1e-3, second);
+        assert!((10.0 * (held / 1e-2).log10() + 0.5).abs() < 1e-9, "{held}");
+        assert_eq!(f.update(1e-2, 9.9e-3, 1e-3, second), 9.9e-3);
+        // A pause or a noise floor 30 dB under it leaves it where it is, however long.
+        assert_eq!(f.update(1e-2, 1e-5, 1e-5, 600 * second), 1e-2);
+        assert_eq!(f.update(1e-2, 0.0, 0.0, second), 1e-2);
+        // A loud chunk alone does not raise it above the span's level.
+        assert_eq!(f.update(1e-3, 1e-3, 1.0, 160), 1e-3);
+    }
 }
