@@ -12,6 +12,7 @@ PACKAGES=(
   libasound2-dev             # ALSA capture (cpal)
   libjack-jackd2-dev jackd2  # JACK capture; the live test runs a JACK server with the dummy backend
   procps                     # pgrep: scripts/test.sh checks that no JACK server is alive
+  strace                     # plugin/tests/threads.rs counts the plugin's opens of /proc/cpuinfo
   python3 python3-pip        # python-osc, a third-party VMC sender and decoder in the tests
   slurm-wlm                  # scripts/slurm-batch-test.sh: `facecast batch --shard` as a real job array
   ffmpeg                     # `facecast preview` encodes its MP4 with it; its tests check the MP4 with ffprobe

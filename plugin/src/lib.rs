@@ -236,6 +236,9 @@ impl Plugin for Facecast {
             RING_SECONDS
         };
         let (ring, audio_rx, controls_rx) = HostRing::new((sr * seconds) as usize, 1024);
+        // The model's thread count, fixed for the process without touching the host's
+        // environment (where the CLI sets RAYON_NUM_THREADS): counted once here, never per op.
+        facecast_model::kernels::set_thread_count(facecast_model::kernels::default_thread_count());
         let setup = HostSetup {
             sample_rate: sr.round() as u32,
             offline,

@@ -5,6 +5,9 @@
 //! single multiply without an im2col copy) and, with the `openblas` feature, the system
 //! OpenBLAS `cblas_sgemm` for the layouts BLAS accepts.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::OnceLock;
+
 /// A read-only matrix view: element (i, j) is `data[offset + i*rs + j*cs]`.
 #[derive(Clone, Copy, Debug)]
 pub struct MatRef<'a> {
@@ -226,10 +229,31 @@ fn gemm_crate(a: MatRef<'_>, b: MatRef<'_>, c: MatMut<'_>, accumulate: bool, thr
     }
 }
 
-/// Asked once: candle re-counts cores on every call (see [`super::pin_thread_count`]).
+/// The count [`set_thread_count`] fixed; 0 until then.
+static THREADS: AtomicUsize = AtomicUsize::new(0);
+
+/// Splits the large multiplies across `n` threads from now on, for the whole process, without
+/// touching the environment: a plugin inside a host fixes the count this way (the CLI sets
+/// `RAYON_NUM_THREADS` instead, see [`super::pin_thread_count`]).
+pub fn set_thread_count(n: usize) {
+    THREADS.store(n.max(1), Ordering::Relaxed);
+}
+
+/// What candle would use: `RAYON_NUM_THREADS`, else (Linux) the physical cores counted from
+/// `/proc/cpuinfo`. A lookup each call, so callers keep the result.
+pub fn default_thread_count() -> usize {
+    candle_core::utils::get_num_threads()
+}
+
+/// The count [`set_thread_count`] fixed, else [`default_thread_count`], looked up once.
 fn rayon_threads() -> usize {
-    static N: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    *N.get_or_init(candle_core::utils::get_num_threads)
+    match THREADS.load(Ordering::Relaxed) {
+        0 => {
+            static DEFAULT: OnceLock<usize> = OnceLock::new();
+            *DEFAULT.get_or_init(default_thread_count)
+        }
+        n => n,
+    }
 }
 
 #[cfg(feature = "openblas")]

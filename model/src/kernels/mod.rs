@@ -17,22 +17,23 @@ pub mod tensor;
 #[cfg(test)]
 pub(crate) mod test_values;
 
-pub use gemm::{sgemm, sgemm_serial, MatMut, MatRef};
+pub use gemm::{default_thread_count, set_thread_count, sgemm, sgemm_serial, MatMut, MatRef};
 
 #[cfg(feature = "openblas")]
 pub use gemm::set_blas_enabled;
 
-/// Fixes the thread count candle reads on every matmul and conv. Without `RAYON_NUM_THREADS`
-/// (and without `CANDLE_CPU_MASK`), candle 0.11 on Linux counts physical cores by re-reading
-/// `/proc/cpuinfo` on each call (`num_cpus::get_physical`): thousands of reads per second of
-/// streaming, about a tenth of the official-size model's time in `perf`. Setting the variable to
-/// the count candle would find removes the reads and changes nothing else.
+/// Sets `RAYON_NUM_THREADS` to the count candle would find (unless already set), for candle's
+/// own matmuls and convolutions, which look the count up on every call: without the variable
+/// (and without `CANDLE_CPU_MASK`), candle 0.11 on Linux re-reads `/proc/cpuinfo` each time
+/// (`num_cpus::get_physical`), thousands of reads per second. Inference needs none of this (its
+/// multiplies run on [`sgemm`], which looks the count up once or takes [`set_thread_count`]'s);
+/// the CLI calls it for training, which runs on candle's ops, and it sizes rayon's pool to the
+/// same count.
 ///
 /// Call first thing in `main`, before any other thread exists: changing the environment is not
-/// thread-safe (so a plugin inside a host never calls it).
+/// thread-safe (so a plugin inside a host never calls it; it uses [`set_thread_count`]).
 pub fn pin_thread_count() {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        let n = candle_core::utils::get_num_threads();
-        std::env::set_var("RAYON_NUM_THREADS", n.to_string());
+        std::env::set_var("RAYON_NUM_THREADS", default_thread_count().to_string());
     }
 }

@@ -10,7 +10,7 @@ use candle_core::{DType, Device, Tensor, D};
 use serde::{Deserialize, Serialize};
 
 use crate::kernels::packed::{self, PackedLinear};
-use crate::kernels::tensor::Values;
+use crate::kernels::tensor::{self, Values};
 use crate::{Error, Result};
 
 /// `tensors[name]`, refused when absent or not of shape `dims`.
@@ -434,14 +434,44 @@ impl Conv1d {
             x.clone()
         };
         // Under autograd (training) the convolution is an unfold + matmul: candle 0.11's conv1d
-        // backward gave wrong input gradients (tests/train_pipeline.rs checks ours). Inference
-        // keeps conv1d.
+        // backward gave wrong input gradients (tests/train_pipeline.rs checks ours).
         let y = if self.weight.track_op() || x.track_op() {
             self.unfolded(&x)?
+        } else if x.dtype() == DType::F32 && x.device().is_cpu() {
+            self.im2col(&x)?
         } else {
             x.conv1d(&self.weight, 0, self.stride, 1, 1)?
         };
         Ok(y.broadcast_add(&self.bias)?)
+    }
+
+    /// Inference: candle's CPU `conv1d` (no padding) step for step, im2col `[b·t, in·k]` times
+    /// `Wᵀ`, with the multiply on [`tensor::matmul`] (same values, no thread lookup per call).
+    fn im2col(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, c_in, l) = x.dims3()?;
+        let (c_out, _, k) = self.weight.dims3()?;
+        if l < k {
+            return Err(Error::InvalidInput(format!(
+                "a convolution of kernel {k} needs at least {k} frames, got {l}"
+            )));
+        }
+        let l_out = (l - k) / self.stride + 1;
+        let xv = Values::<f32>::of(x)?;
+        let xs = xv.as_slice()?;
+        let mut cols = vec![0f32; b * l_out * c_in * k];
+        for (r, row) in cols.chunks_exact_mut(c_in * k).enumerate() {
+            let (bi, t) = (r / l_out, r % l_out);
+            for (c, taps) in row.chunks_exact_mut(k).enumerate() {
+                let at = (bi * c_in + c) * l + t * self.stride;
+                taps.copy_from_slice(&xs[at..at + k]);
+            }
+        }
+        let cols = Tensor::from_vec(cols, (b * l_out, c_in * k), x.device())?;
+        let w = self.weight.reshape((c_out, c_in * k))?.t()?;
+        Ok(tensor::matmul(&cols, &w)?
+            .reshape((b, l_out, c_out))?
+            .transpose(1, 2)?
+            .contiguous()?)
     }
 
     /// `conv1d` (no padding) as `W[out, in·k] × cols[in·k, t]`, built from differentiable views.
@@ -506,11 +536,8 @@ impl ConvTranspose1d {
         let (b, c_in, t) = x.dims3()?;
         let c_out = self.weight.dim(1)?;
         let w = self.weight.reshape((c_in, c_out * 2))?;
-        let y = x
-            .transpose(1, 2)?
-            .contiguous()?
-            .reshape((b * t, c_in))?
-            .matmul(&w)?
+        let y = x.transpose(1, 2)?.contiguous()?.reshape((b * t, c_in))?;
+        let y = tensor::matmul(&y, &w)?
             .reshape((b, t, c_out, 2))?
             .permute((0, 2, 1, 3))?
             .contiguous()?
@@ -629,11 +656,12 @@ impl Infusion {
     }
 }
 
-/// `TimestepEmbedder`: `pe[t]` → Linear → SiLU → Linear, returned as `(B, C, 1)`.
+/// `TimestepEmbedder`: `pe[t]` → Linear → SiLU → Linear, returned as `(B, C, 1)`. The linears
+/// keep `(Wᵀ, b)`: `x·Wᵀ + b` as candle_nn's `Linear` computes it.
 pub(crate) struct TimeEmbedding {
     pe: Tensor,
-    l1: candle_nn::Linear,
-    l2: candle_nn::Linear,
+    l1: (Tensor, Tensor),
+    l2: (Tensor, Tensor),
 }
 
 impl TimeEmbedding {
@@ -654,11 +682,11 @@ impl TimeEmbedding {
         if w.contains(other) {
             w.get(other, &[len, 1, ch], dev)?;
         }
-        let lin = |i: usize| -> Result<candle_nn::Linear> {
+        let lin = |i: usize| -> Result<(Tensor, Tensor)> {
             let p = format!("encoder.embed_timestep.time_embed.{i}");
-            Ok(candle_nn::Linear::new(
-                w.get(&format!("{p}.weight"), &[ch, ch], dev)?,
-                Some(w.get(&format!("{p}.bias"), &[ch], dev)?),
+            Ok((
+                w.get(&format!("{p}.weight"), &[ch, ch], dev)?.t()?,
+                w.get(&format!("{p}.bias"), &[ch], dev)?,
             ))
         };
         Ok(Self {
@@ -682,8 +710,10 @@ impl TimeEmbedding {
         let idx: Vec<u32> = t.iter().map(|&v| v as u32).collect();
         let idx = Tensor::new(idx.as_slice(), self.pe.device())?;
         let e = self.pe.index_select(&idx, 0)?;
-        let e = candle_core::Module::forward(&self.l1, &e)?.silu()?;
-        let e = candle_core::Module::forward(&self.l2, &e)?;
+        let linear = |x: &Tensor, (wt, b): &(Tensor, Tensor)| -> Result<Tensor> {
+            Ok(tensor::matmul(x, wt)?.broadcast_add(b)?)
+        };
+        let e = linear(&linear(&e, &self.l1)?.silu()?, &self.l2)?;
         Ok(e.unsqueeze(2)?)
     }
 }
@@ -796,7 +826,7 @@ impl FrameLinear {
                 return Ok(Tensor::from_vec(y, (b, t, p.out()), x.device())?);
             }
         }
-        let y = x.reshape((b * t, c))?.matmul(&self.weight_t)?;
+        let y = tensor::matmul(&x.reshape((b * t, c))?, &self.weight_t)?;
         let y = match &self.bias {
             Some(bias) => y.broadcast_add(bias)?,
             None => y,
@@ -978,4 +1008,50 @@ pub fn check_frames(frames: usize, levels: usize) -> Result<()> {
         )));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::test_values::lcg;
+
+    fn values(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().unwrap().to_vec1().unwrap()
+    }
+
+    /// Inference's convolutions give candle's `conv1d` values exactly (so the models' outputs
+    /// did not change when they moved off candle's matmul), including a reduction longer than
+    /// one 512-deep block of the `gemm` crate.
+    #[test]
+    fn inference_convolutions_give_candles_values() {
+        let dev = Device::Cpu;
+        for (b, c_in, c_out, t, kernel, stride) in [
+            (1, 6, 4, 8, 3, 1),
+            (2, 96, 64, 40, 3, 1),
+            (1, 256, 128, 20, 3, 1),
+            (2, 64, 128, 40, 2, 2),
+        ] {
+            let w = Tensor::from_vec(lcg(c_out * c_in * kernel, 1), (c_out, c_in, kernel), &dev);
+            let bias = Tensor::from_vec(lcg(c_out, 2), (1, c_out, 1), &dev).unwrap();
+            let conv = Conv1d {
+                weight: w.unwrap(),
+                bias,
+                kernel,
+                stride,
+                padding: PaddingMode::Replicate,
+            };
+            let x = Tensor::from_vec(lcg(b * c_in * t, 3), (b, c_in, t), &dev).unwrap();
+            let padded = match kernel {
+                3 => pad1(&x, PaddingMode::Replicate).unwrap(),
+                _ => x.clone(),
+            };
+            let want = padded
+                .conv1d(&conv.weight, 0, stride, 1, 1)
+                .and_then(|y| y.broadcast_add(&conv.bias))
+                .unwrap();
+            let got = conv.forward(&x).unwrap();
+            assert_eq!(got.dims(), want.dims());
+            assert_eq!(values(&got), values(&want), "{c_in}→{c_out}, k {kernel}");
+        }
+    }
 }
