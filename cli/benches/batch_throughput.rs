@@ -9,6 +9,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
+use facecast_engine::run::load_average;
+
 const LINES: usize = 24;
 const RUNS: usize = 5;
 
@@ -69,15 +71,6 @@ fn children_cpu_seconds() -> f64 {
     (f.get(13).copied().unwrap_or(0.0) + f.get(14).copied().unwrap_or(0.0)) / 100.0
 }
 
-fn load_average() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .unwrap_or_default()
-        .split_whitespace()
-        .take(3)
-        .collect::<Vec<_>>()
-        .join(" ")
-}
-
 fn main() {
     let dir: PathBuf =
         std::env::temp_dir().join(format!("facecast-bench-batch-{}", std::process::id()));
@@ -91,7 +84,7 @@ fn main() {
     );
     println!(
         "median of {RUNS} runs; wall time includes starting the workers and loading the models; load average before: {}",
-        load_average()
+        load_average().unwrap_or_default()
     );
     let c = cores.to_string();
     let configs: Vec<(&str, &str, String, String)> = vec![
@@ -156,6 +149,6 @@ fn main() {
             median(cpu[k].clone()),
         );
     }
-    println!("load average after: {}", load_average());
+    println!("load average after: {}", load_average().unwrap_or_default());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -356,7 +356,7 @@ fn run_engine<S: Source>(
     recorded.context("--record")?;
     if !o.quiet {
         eprintln!(
-            "{} frames, {:.1} s of audio, real-time factor {:.3}, latency p50/p95/max {} ms{}",
+            "{} frames, {:.1} s of audio, real-time factor {:.3}, latency p50/p95/max {} ms{}{}",
             stats.frames,
             stats.audio_s,
             stats.real_time_factor,
@@ -368,6 +368,9 @@ fn run_engine<S: Source>(
                 (Some(a), Some(b), Some(c)) => format!("{a:.0}/{b:.0}/{c:.0}"),
                 _ => "–".into(),
             },
+            stats
+                .first_frame_ms
+                .map_or(String::new(), |f| format!(", first frame {f:.0} ms")),
             if stats.adaptations.is_empty() {
                 String::new()
             } else {

@@ -1,6 +1,8 @@
-//! The streaming engine's table: real-time factor, per-frame latency and seams for each preset,
-//! on the official model size (random weights: 15069-output face with its base-size Wav2Vec2,
-//! width 64, and the head) and on the embedded default model. `assets/speech/hello.wav` is fed
+//! The streaming engine's table: real-time factor, per-frame latency, first-frame latency (from
+//! the stream's start to its first frame leaving) and seams for each preset, on the official
+//! model size (random weights: 15069-output face with its base-size Wav2Vec2, width 64, and the
+//! head) and on the embedded default model. The load average before and after tells a quiet
+//! run from a busy one. `assets/speech/hello.wav` is fed
 //! at its real-time pace, as a microphone would deliver it, with adaptation on (as `facecast
 //! stream` runs). Run with `cargo xtask bench stream` (or `cargo bench -p facecast-model
 //! --bench stream`); `--quick` runs the first 4 s of the clip only,
@@ -17,7 +19,9 @@ use std::sync::atomic::AtomicBool;
 use candle_core::Tensor;
 use facecast_engine::audio::{load_for_model, ChannelSelect};
 use facecast_engine::metrics::seam_ratio;
-use facecast_engine::run::{add_send_report, run_to_end, Runner, StreamOptions, StreamStats};
+use facecast_engine::run::{
+    add_send_report, load_average, run_to_end, Runner, StreamOptions, StreamStats,
+};
 use facecast_engine::sink::osc::{OscDestination, OscSender};
 use facecast_engine::sink::recorder::Recorder;
 use facecast_engine::sink::SendMode;
@@ -192,7 +196,11 @@ fn main() {
         candle_core::utils::get_num_threads()
     );
     println!(
-        "{:<22} {:<12} {:>5} {:>6} {:>7} {:>7} {:>7} {:>6} {:>7} {:>16}  adaptations",
+        "load average before: {}",
+        load_average().unwrap_or_default()
+    );
+    println!(
+        "{:<22} {:<12} {:>5} {:>6} {:>7} {:>7} {:>7} {:>8} {:>6} {:>7} {:>16}  adaptations",
         "model",
         "preset",
         "steps",
@@ -200,6 +208,7 @@ fn main() {
         "p50 ms",
         "p95 ms",
         "max ms",
+        "first ms",
         "seams",
         "frames",
         "cnn/enc/motion"
@@ -266,13 +275,14 @@ fn main() {
                 t.motion_s / secs
             );
             println!(
-                "{name:<22} {:<12} {:>5} {:>6.3} {:>7} {:>7} {:>7} {:>6} {:>7} {split:>16}  {}",
+                "{name:<22} {:<12} {:>5} {:>6.3} {:>7} {:>7} {:>7} {:>8} {:>6} {:>7} {split:>16}  {}",
                 preset.name(),
                 r.steps,
                 s.real_time_factor,
                 ms(s.latency_ms_p50),
                 ms(s.latency_ms_p95),
                 ms(s.latency_ms_max),
+                ms(s.first_frame_ms),
                 r.seams.map_or("-".into(), |v| format!("{v:.2}")),
                 s.frames,
                 if adapt.is_empty() {
@@ -283,5 +293,6 @@ fn main() {
             );
         }
     }
+    println!("load average after: {}", load_average().unwrap_or_default());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -2,12 +2,14 @@
 //! --bench wav2vec2`, add `--features openblas` for the BLAS build). Prints medians, GFLOP/s,
 //! the per-stage split, the streaming cost per second of audio, and the PyTorch figure when
 //! `FACECAST_TORCH_PYTHON` names a Python with torch + transformers (it runs
-//! `scripts/fixtures/wav2vec2_torch_timing.py` in the same run).
+//! `scripts/fixtures/wav2vec2_torch_timing.py` in the same run). The load average before and
+//! after tells a quiet run from a busy one.
 
 use std::time::{Duration, Instant};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
+use facecast_engine::run::load_average;
 use facecast_model::models::wav2vec2::{
     random_checkpoint, StreamConfig, Wav2Vec2Config, Wav2Vec2Model, Wav2Vec2Stream,
 };
@@ -119,6 +121,10 @@ fn offline_table(model: &Wav2Vec2Model, cfg: &Wav2Vec2Config, label: &str) -> f6
 
 fn main() {
     facecast_model::kernels::pin_thread_count();
+    println!(
+        "load average before: {}",
+        load_average().unwrap_or_default()
+    );
     let cfg = Wav2Vec2Config::base();
     let vb = VarBuilder::from_tensors(
         random_checkpoint(&cfg, 7).expect("weights"),
@@ -263,4 +269,8 @@ fn main() {
             one_s / 93.0
         ),
     }
+    println!(
+        "\nload average after: {}",
+        load_average().unwrap_or_default()
+    );
 }

@@ -20,7 +20,7 @@ use facecast_protocol::{Frame, Layout};
 
 pub use catch_up::CatchUp;
 pub(crate) use stats::percentile;
-pub use stats::{add_send_report, rss_kb, Adaptation, StreamStats};
+pub use stats::{add_send_report, load_average, rss_kb, Adaptation, StreamStats};
 
 use crate::rig::{AdapterChain, RigConfig};
 use crate::scheduler::{Committed, Scheduler, WindowModel};

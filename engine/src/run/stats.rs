@@ -38,6 +38,9 @@ pub struct StreamStats {
     pub latency_ms_p95: Option<f64>,
     /// Largest latency, ms.
     pub latency_ms_max: Option<f64>,
+    /// From the start of the stream (its first frame's sound) to that frame's first OSC
+    /// datagram leaving, ms (absent without an OSC sender or in a run not in real time).
+    pub first_frame_ms: Option<f64>,
     /// What the engine did to keep up, in order.
     pub adaptations: Vec<Adaptation>,
     /// The window geometry at the end (adaptation may have lengthened the hop).
@@ -90,7 +93,15 @@ pub fn add_send_report(stats: &mut StreamStats, report: SendReport) {
     stats.latency_ms_p50 = percentile(&l, 0.5);
     stats.latency_ms_p95 = percentile(&l, 0.95);
     stats.latency_ms_max = l.last().copied();
+    stats.first_frame_ms = report.first_frame_s.map(|s| s * 1e3);
     stats.osc = Some(report);
+}
+
+/// The system's load averages over 1, 5 and 15 minutes as `/proc/loadavg` gives them (Linux;
+/// `None` elsewhere): benchmarks print them so a busy run can be told from a quiet one.
+pub fn load_average() -> Option<String> {
+    let s = std::fs::read_to_string("/proc/loadavg").ok()?;
+    Some(s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
 }
 
 /// The live status line (stderr, one line rewritten in place). Audio lost so far (dropped by a

@@ -198,6 +198,11 @@ pub struct SendReport {
     /// Frame indices in the order they were sent (for tests and the stats).
     #[serde(skip)]
     pub indices: Vec<u64>,
+    /// Seconds from the first frame's sound (its time on the wall clock; for a stream's frame
+    /// 0, when the stream started) to its first datagram leaving; negative when it left before
+    /// its sound is heard (the plugin's frames). Real-time frames only.
+    #[serde(skip)]
+    pub first_frame_s: Option<f64>,
     /// How frames were timed (paced frames only: the figures below).
     pub pacing: Option<PacingReport>,
 }
@@ -703,6 +708,12 @@ fn send_frame(
         counters.frames_failed.fetch_add(1, Ordering::Relaxed);
     }
     report.indices.push(out.frame.index());
+    if let (None, Timing::At(stamp), Some(_)) = (report.first_frame_s, out.timing, first_sent) {
+        report.first_frame_s = Some(match SystemTime::now().duration_since(stamp) {
+            Ok(after) => after.as_secs_f64(),
+            Err(before) => -before.duration().as_secs_f64(),
+        });
+    }
     if let (Some(ready), Some(sent)) = (out.audio_ready, first_sent) {
         report
             .latencies_s
