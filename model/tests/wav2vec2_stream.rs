@@ -193,7 +193,8 @@ fn face_tiny_stream_video_frames_sit_at_fixed_positions() {
 }
 
 /// espeak-ng speech at 16 kHz (CI installs `espeak-ng`).
-fn espeak(text: &str, name: &str) -> Vec<f32> {
+/// espeak-ng saying `text`, at 16 kHz as recorded.
+fn espeak_raw(text: &str, name: &str) -> Vec<f32> {
     let path = std::env::temp_dir().join(format!("facecast_w2v_{name}_{}.wav", std::process::id()));
     let st = std::process::Command::new("espeak-ng")
         .arg("-w")
@@ -204,7 +205,12 @@ fn espeak(text: &str, name: &str) -> Vec<f32> {
     assert!(st.success(), "espeak-ng failed");
     let a = load_for_model(&path, ChannelSelect::Downmix).unwrap();
     let _ = std::fs::remove_file(&path);
-    normalize_audio(&a).unwrap()
+    a
+}
+
+/// The same, normalised as the processor does.
+fn espeak(text: &str, name: &str) -> Vec<f32> {
+    normalize_audio(&espeak_raw(text, name)).unwrap()
 }
 
 const TEXT: &str =
@@ -292,16 +298,7 @@ fn floors_keep_a_noise_floor_as_far_under_speech_as_offline() {
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/default/wav2vec2"),
     )
     .unwrap();
-    let path = std::env::temp_dir().join(format!("facecast_w2v_floor_{}.wav", std::process::id()));
-    let st = std::process::Command::new("espeak-ng")
-        .arg("-w")
-        .arg(&path)
-        .arg(TEXT)
-        .status()
-        .expect("espeak-ng is needed for this test (Debian package espeak-ng)");
-    assert!(st.success(), "espeak-ng failed");
-    let speech = load_for_model(&path, ChannelSelect::Downmix).unwrap();
-    let _ = std::fs::remove_file(&path);
+    let speech = espeak_raw(TEXT, "floor");
     // Speech at −23 dBFS RMS over 3 s of noise before it and 25 s after, all at −60 dBFS.
     let rms = (speech.iter().map(|v| (v * v) as f64).sum::<f64>() / speech.len() as f64).sqrt();
     let g = (10f64.powf(-23.0 / 20.0) / rms) as f32;
