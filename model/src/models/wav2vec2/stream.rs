@@ -9,12 +9,12 @@
 //!   offline frames of the audio received so far (tested).
 //! * Floors ([`StatsFloor`]): a stream cannot see the speech still to come, so statistics made
 //!   of a noise floor alone would scale that floor up to speech level (a live microphone before
-//!   the first sentence, or ten seconds after the last). The variances used are held levels
-//!   instead (input, and each first-GroupNorm channel): they follow the running variance up at
-//!   once and fall slowly, but only while the audio is within [`StatsFloor::gate_db`] of them, so
-//!   a pause never lowers them and a speaker who turns quieter is followed. The input level
-//!   starts at a typical speech level and never falls below an absolute floor; a channel's starts
-//!   at, and never falls below, a share of what pink noise at the normalised level gives.
+//!   the first sentence, or ten seconds after the last). So quiet audio, more than
+//!   [`StatsFloor::gate_db`] under the level in use, does not move the statistics: the input
+//!   variance, and each first-GroupNorm channel's, are the span's while the audio is active and
+//!   stay where they were while it is quiet. Before any active audio they are priors: a typical
+//!   speech level for the input, what pink noise at the normalised level gives each channel; the
+//!   input's never falls below an absolute floor.
 //! * Output rate: the CNN rate, or 30 fps at the fixed global CNN positions k·5/3 (base),
 //!   so streamed frames line up with each other whatever the clip length (offline
 //!   `align_corners` positions depend on the length; they differ by ≤ ⅓ CNN frame).
@@ -82,19 +82,17 @@ impl StreamConfig {
 /// is not normalised up to the level of speech.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StatsFloor {
-    /// Level the input normalisation assumes before it has heard louder audio, dBFS RMS (a
-    /// typical speech level into a microphone; the training corpus is at −23).
+    /// Level the input normalisation assumes before any active audio, dBFS RMS (a typical speech
+    /// level into a microphone; the training corpus is at −23).
     pub prior_dbfs: f64,
-    /// How fast a held level falls while the audio stays within `gate_db` of it, dB per second.
-    pub hold_decay_db_per_s: f64,
-    /// A held level falls only while the new audio is at most this far below it, dB: speech
-    /// that turned quieter, not a pause or the noise floor between sentences.
+    /// New audio more than this far under the level in use is quiet, dB: a pause or the noise
+    /// floor between sentences, which leaves the statistics as they were.
     pub gate_db: f64,
-    /// The held input level never falls below this, dBFS RMS.
+    /// The input level in use never falls below this, dBFS RMS.
     pub floor_dbfs: f64,
-    /// Each first-GroupNorm channel's variance floor, relative to what pink noise at the
-    /// normalised level gives (speech on the default encoder: a median 1.04 of pink's per
-    /// channel, the lowest 0.19, so 0.25 leaves speech nearly untouched).
+    /// Each first-GroupNorm channel's variance before any active audio, relative to what pink
+    /// noise at the normalised level gives it (speech on the default encoder: a median 1.04 of
+    /// pink's per channel).
     pub group_norm_prior: f64,
 }
 
@@ -102,25 +100,22 @@ impl Default for StatsFloor {
     fn default() -> Self {
         Self {
             prior_dbfs: -26.0,
-            hold_decay_db_per_s: 0.5,
             gate_db: 20.0,
             floor_dbfs: -50.0,
-            group_norm_prior: 0.25,
+            group_norm_prior: 1.0,
         }
     }
 }
 
 impl StatsFloor {
-    /// `hold` after `samples` more samples of variance `new`, the span's variance now being
-    /// `span`: it falls only while the new audio is within the gate of it, and never below the
-    /// span's.
-    fn update(&self, hold: f64, span: f64, new: f64, samples: usize) -> f64 {
-        let held = if new >= hold * db_to_power(-self.gate_db) {
-            hold * db_to_power(-self.hold_decay_db_per_s * samples as f64 / SAMPLE_RATE as f64)
+    /// The variance in use after new audio of variance `new`, the span's being `span` and the
+    /// one in use `held`: the span's while the new audio is active, else unchanged.
+    fn update(&self, held: f64, span: f64, new: f64) -> f64 {
+        if new >= held * db_to_power(-self.gate_db) {
+            span
         } else {
-            hold
-        };
-        held.max(span)
+            held
+        }
     }
 }
 
@@ -166,11 +161,9 @@ pub struct Wav2Vec2Stream {
     in_total: (usize, f64, f64),
     gn_hist: VecDeque<ChannelStats>,
     gn_total: ChannelStats,
-    /// Held input variance (with `cfg.floor`).
+    /// The input variance and the first-GroupNorm variances per channel in use (with
+    /// `cfg.floor`; the latter for group-norm models only).
     in_hold: f64,
-    /// First-GroupNorm variance floor and held variance per channel (with `cfg.floor`,
-    /// group-norm models).
-    gn_prior: Vec<f64>,
     gn_hold: Vec<f64>,
     /// CNN frames from global index `cnn_start`; `cnn_end` frames computed so far.
     cnn: Vec<f32>,
@@ -206,8 +199,6 @@ impl Wav2Vec2Stream {
                 && f.floor_dbfs.is_finite()
                 && f.gate_db.is_finite()
                 && f.gate_db >= 0.0
-                && f.hold_decay_db_per_s.is_finite()
-                && f.hold_decay_db_per_s >= 0.0
                 && f.group_norm_prior.is_finite()
                 && f.group_norm_prior >= 0.0)
             {
@@ -219,14 +210,13 @@ impl Wav2Vec2Stream {
         let mc = model.config();
         let c0 = mc.conv_dim[0];
         let group_norm = mc.norm()? == FeatExtractNorm::Group;
-        let gn_prior: Vec<f64> = match cfg.floor {
+        let gn_hold: Vec<f64> = match cfg.floor {
             Some(f) if group_norm => pink_channel_variance(model, c0)
                 .into_iter()
                 .map(|v| v * f.group_norm_prior)
                 .collect(),
             _ => Vec::new(),
         };
-        let gn_hold = gn_prior.clone();
         let in_hold = cfg.floor.map_or(0.0, |f| db_to_power(f.prior_dbfs));
         Ok(Self {
             stride: mc.total_stride(),
@@ -244,7 +234,6 @@ impl Wav2Vec2Stream {
             gn_hist: VecDeque::new(),
             gn_total: ChannelStats::zeros(c0),
             in_hold,
-            gn_prior,
             gn_hold,
             cnn: Vec::new(),
             cnn_start: 0,
@@ -356,7 +345,7 @@ impl Wav2Vec2Stream {
         if let Some(f) = self.cfg.floor {
             let new = (q - s * s / n as f64) / n.max(1) as f64;
             self.in_hold = f
-                .update(self.in_hold, var, new.max(0.0), n)
+                .update(self.in_hold, var, new.max(0.0))
                 .max(db_to_power(f.floor_dbfs));
             var = self.in_hold;
         }
@@ -379,7 +368,7 @@ impl Wav2Vec2Stream {
         let committed_rows = (n * self.stride / self.s0).min(c0.len() / ch);
         let committed = ChannelStats::of_rows(&c0[..committed_rows * ch], ch);
         let tail = ChannelStats::of_rows(&c0[committed_rows * ch..], ch);
-        // The new frames' own variances decide whether the held ones may fall.
+        // The new frames' own variances decide whether the statistics move.
         let (_, chunk_rstd) = committed.mean_rstd(0.0);
         self.gn_total.add(&committed);
         self.gn_hist.push_back(committed);
@@ -396,7 +385,6 @@ impl Wav2Vec2Stream {
         let (m, mut r) = stats.mean_rstd(cnn.eps as f64);
         if let Some(f) = self.cfg.floor {
             let eps = cnn.eps as f64;
-            let samples = committed_rows * self.s0;
             for (c, r) in r.iter_mut().enumerate() {
                 let chunk_var = if committed_rows == 0 {
                     0.0
@@ -404,9 +392,7 @@ impl Wav2Vec2Stream {
                     1.0 / (chunk_rstd[c] as f64).powi(2)
                 };
                 let var = 1.0 / (*r as f64).powi(2) - eps;
-                self.gn_hold[c] = f
-                    .update(self.gn_hold[c], var, chunk_var, samples)
-                    .max(self.gn_prior[c]);
+                self.gn_hold[c] = f.update(self.gn_hold[c], var, chunk_var);
                 *r = (1.0 / (self.gn_hold[c] + eps).sqrt()) as f32;
             }
         }
@@ -538,20 +524,15 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_held_level_rises_at_once_and_falls_only_with_audio_near_it() {
+    fn quiet_audio_leaves_the_statistics_where_they_were() {
         let f = StatsFloor::default();
-        let second = SAMPLE_RATE;
-        // A louder span is followed at once, whatever one chunk's level.
-        assert_eq!(f.update(1e-4, 1e-2, 1e-6, 160), 1e-2);
-        // Audio 10 dB under the level (within the 20 dB gate): it falls 0.5 dB in a second,
-        // down to the span's level at most.
-        let held = f.update(1e-2, 1e-4, 1e-3, second);
-        assert!((10.0 * (held / 1e-2).log10() + 0.5).abs() < 1e-9, "{held}");
-        assert_eq!(f.update(1e-2, 9.9e-3, 1e-3, second), 9.9e-3);
-        // A pause or a noise floor 30 dB under it leaves it where it is, however long.
-        assert_eq!(f.update(1e-2, 1e-5, 1e-5, 600 * second), 1e-2);
-        assert_eq!(f.update(1e-2, 0.0, 0.0, second), 1e-2);
-        // A loud chunk alone does not raise it above the span's level.
-        assert_eq!(f.update(1e-3, 1e-3, 1.0, 160), 1e-3);
+        // Active audio (within 20 dB of the level in use): the span's statistics, up or down.
+        assert_eq!(f.update(1e-4, 1e-2, 1e-3), 1e-2);
+        assert_eq!(f.update(1e-2, 1e-3, 1e-3), 1e-3);
+        assert_eq!(f.update(1e-2, 2e-3, 1.01e-4), 2e-3);
+        // Quiet audio (a pause, a noise floor 30 dB under it, digital silence): unchanged,
+        // however low the span has fallen.
+        assert_eq!(f.update(1e-2, 1e-5, 1e-5), 1e-2);
+        assert_eq!(f.update(1e-2, 0.0, 0.0), 1e-2);
     }
 }
