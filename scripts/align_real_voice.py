@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Phone timings of the real-voice test speaker, made once and committed.
 
-Reads `assets/real-voice/en_US_f_Allison/prompts.tsv` (NAME<TAB>TRANSCRIPT), decodes each
+Reads `tests/real-voice/en_US_f_Allison/prompts.tsv` (NAME<TAB>TRANSCRIPT), decodes each
 prompt's 16 kHz G.722 recording from Debian's `asterisk-core-sounds-en-g722` with ffmpeg, and
 force-aligns the transcript with pocketsphinx 5.1.1 (PyPI; its en-us acoustic model and CMUdict).
 Writes `NAME.phonemes.json` (DATASET.md's phoneme format) beside the list, and `alignment.json`:
@@ -25,7 +25,7 @@ import pocketsphinx
 from pocketsphinx import Decoder
 
 ROOT = Path(__file__).resolve().parent.parent
-DIR = ROOT / "assets" / "real-voice" / "en_US_f_Allison"
+DIR = ROOT / "tests" / "real-voice" / "en_US_f_Allison"
 SOUNDS = Path("/usr/share/asterisk/sounds/en_US_f_Allison")
 RATE = 16000
 FRAME_S = 0.01  # pocketsphinx's frame rate: 100 per second

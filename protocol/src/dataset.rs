@@ -213,10 +213,23 @@ pub struct ClipEntry<V = serde_json::Value, A = serde_json::Value> {
     pub source: Option<String>,
 }
 
+/// Speakers kept for testing only: facecast's real-voice test speaker (Asterisk's English
+/// prompts, and the Spanish ones in the same voice). Training refuses any clip of theirs.
+pub const TEST_ONLY_VOICES: [&str; 2] = ["asterisk:en_US_f_Allison", "asterisk:es_MX_f_Allison"];
+
 impl<V, A> ClipEntry<V, A> {
     /// Whether this is an augmented variant of another clip.
     pub fn is_augmented(&self) -> bool {
         self.augmentation.is_some()
+    }
+
+    /// The test-only speaker ([`TEST_ONLY_VOICES`]) this clip is of, by its voice or by its audio
+    /// path (the recordings' folders carry the speaker's name), if any.
+    pub fn test_only_voice(&self) -> Option<&'static str> {
+        TEST_ONLY_VOICES.into_iter().find(|v| {
+            let folder = v.trim_start_matches("asterisk:");
+            self.voice.as_deref() == Some(*v) || self.audio.contains(folder)
+        })
     }
 }
 
@@ -271,6 +284,42 @@ pub struct PhonemeEntry {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_test_speaker_is_found_by_voice_or_by_audio_path() {
+        let clip = |voice: Option<&str>, audio: &str| super::ClipEntry::<
+            serde_json::Value,
+            serde_json::Value,
+        > {
+            id: "a".into(),
+            split: super::Split::Train,
+            sentence: None,
+            text: None,
+            voice: voice.map(String::from),
+            voice_params: None,
+            style: 0,
+            duration_s: None,
+            frames: None,
+            audio: audio.into(),
+            motion: "clips/a.motion.json".into(),
+            phonemes: None,
+            augmentation: None,
+            source: None,
+        };
+        let allison = Some("asterisk:en_US_f_Allison");
+        assert_eq!(
+            clip(Some("asterisk:en_US_f_Allison"), "clips/a.wav").test_only_voice(),
+            allison
+        );
+        assert_eq!(
+            clip(None, "/usr/share/asterisk/sounds/es_MX_f_Allison/x.wav").test_only_voice(),
+            Some("asterisk:es_MX_f_Allison")
+        );
+        assert_eq!(
+            clip(Some("espeak:en-us"), "clips/a.wav").test_only_voice(),
+            None
+        );
+    }
+
     use super::*;
     use crate::Group;
 

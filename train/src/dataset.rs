@@ -46,6 +46,22 @@ fn file_err(path: &Path, message: impl Into<String>) -> Error {
     }
 }
 
+/// Training never sees a test-only speaker
+/// ([`TEST_ONLY_VOICES`](facecast_protocol::dataset::TEST_ONLY_VOICES)): a manifest with one of their
+/// clips is refused, whatever its split.
+pub fn refuse_test_only(m: &Manifest, path: &Path) -> Result<()> {
+    match m.clips.iter().find_map(|c| c.test_only_voice().map(|v| (c, v))) {
+        Some((c, v)) => Err(file_err(
+            path,
+            format!(
+                "clip `{}` is of {v}, a speaker kept for testing only: facecast does not train on it",
+                c.id
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
 impl Dataset {
     pub fn open(dir: &Path) -> Result<Self> {
         let path = dir.join(MANIFEST_FILE);
@@ -76,6 +92,7 @@ impl Dataset {
         if m.clips.is_empty() {
             return Err(file_err(&path, "the manifest lists no clips"));
         }
+        refuse_test_only(&m, &path)?;
         let max_style = m.clips.iter().map(|c| c.style).max().unwrap_or(0);
         let num_styles = m.styles.len().max(max_style + 1);
         Ok(Self {

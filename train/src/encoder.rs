@@ -222,6 +222,7 @@ pub fn load_corpus(
     max_per_split: Option<usize>,
 ) -> Result<PhonemeCorpus> {
     let m: Manifest = read_json(&dir.join(MANIFEST_FILE))?;
+    crate::dataset::refuse_test_only(&m, &dir.join(MANIFEST_FILE))?;
     let by_id: HashMap<&str, &ClipEntry> = m.clips.iter().map(|c| (c.id.as_str(), c)).collect();
     let mut corpus = PhonemeCorpus::default();
     for c in &m.clips {

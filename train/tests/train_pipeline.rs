@@ -176,6 +176,36 @@ fn dataset_reader_reads_splits_audio_motion_and_groups() {
     std::fs::write(bad.join("manifest.json"), "{\"format\":\"x\"}").unwrap();
     let e = Dataset::open(&bad).unwrap_err().to_string();
     assert!(e.contains("manifest"), "{e}");
+
+    // The real-voice test speaker never reaches training: neither the face and head trainer's
+    // reader nor the encoder's corpus loader opens a manifest with one of her clips, by voice or
+    // by the recordings' folder, whatever the split.
+    let test_only = tiny_dataset("reader-test-only");
+    let path = test_only.join("manifest.json");
+    let good: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    for (field, value) in [
+        ("voice", "asterisk:en_US_f_Allison"),
+        ("audio", "/usr/share/asterisk/sounds/es_MX_f_Allison/x.wav"),
+    ] {
+        let mut m = good.clone();
+        m["clips"][3][field] = value.into();
+        std::fs::write(&path, m.to_string()).unwrap();
+        let e = Dataset::open(&test_only).unwrap_err().to_string();
+        assert!(
+            e.contains("d-test") && e.contains("Allison") && e.contains("testing only"),
+            "{e}"
+        );
+        let e = facecast_train::encoder::load_corpus(
+            &test_only,
+            &facecast_model::models::wav2vec2::Wav2Vec2Config::base(),
+            None,
+        )
+        .err()
+        .expect("the encoder's loader refuses it")
+        .to_string();
+        assert!(e.contains("testing only"), "{e}");
+    }
 }
 
 fn prepared(name: &str, cfg: &TrainConfig) -> (Prepared, Encoder) {

@@ -39,7 +39,7 @@ enum Task {
     Corpus(corpus::CorpusArgs),
     /// Build the real-voice test set (one real speaker, test only): 16 kHz and 8 kHz datasets
     /// from Debian's Asterisk recordings and the committed phone timings.
-    RealVoice(corpus::real_voice::RealVoiceArgs),
+    RealVoice(eval::real_voice::RealVoiceArgs),
     /// Measure a trained model on a dataset split (jawOpen correlation vs an energy baseline,
     /// lip closure on p/b/m), rendering with the facecast binary.
     Eval(Box<eval::EvalArgs>),
@@ -72,7 +72,7 @@ fn main() -> Result<()> {
             out,
         } => speech(&text, &voice, rate, &out),
         Task::Corpus(args) => corpus::run(&args),
-        Task::RealVoice(args) => corpus::real_voice::run(&args),
+        Task::RealVoice(args) => eval::real_voice::run(&args),
         Task::Eval(args) => eval::run(&args),
         Task::Bundle { args } => bundle::run(&args),
         Task::Deps => deps::run(),

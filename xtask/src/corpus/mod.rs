@@ -15,7 +15,6 @@ pub mod festival;
 pub mod head;
 pub mod motion;
 pub mod phonemes;
-pub mod real_voice;
 pub mod rng;
 pub mod styles;
 pub mod text;

@@ -34,6 +34,7 @@ mod beats;
 mod diversity;
 mod head;
 mod noise;
+pub mod real_voice;
 mod streaming;
 
 #[derive(Args, Debug, Clone)]

@@ -16,17 +16,17 @@ use clap::Args;
 use facecast_protocol::clock::{FPS, SAMPLE_RATE};
 use facecast_protocol::dataset::{
     audio_path, frames_for_samples, motion_path, phonemes_path, ClipEntry, Manifest, PhonemeFile,
-    Split, MANIFEST_FILE, MANIFEST_FORMAT, MANIFEST_VERSION,
+    Split, MANIFEST_FILE, MANIFEST_FORMAT, MANIFEST_VERSION, TEST_ONLY_VOICES,
 };
 use serde::Deserialize;
 
-use super::articulation::{self, Variation};
-use super::phonemes::{check_timeline, Phoneme, Segment};
-use super::rng::Rng;
-use super::{audio, head, motion, styles};
+use crate::corpus::articulation::{self, Variation};
+use crate::corpus::phonemes::{check_timeline, Phoneme, Segment};
+use crate::corpus::rng::Rng;
+use crate::corpus::{audio, head, motion, styles};
 
-/// The speaker's id in the manifests.
-pub const VOICE: &str = "asterisk:en_US_f_Allison";
+/// The speaker's id in the manifests (one of the voices training refuses).
+pub const VOICE: &str = TEST_ONLY_VOICES[0];
 /// Style the targets are made in and the clips rendered with: the neutral one (style 0, the
 /// default bundle's identity).
 const STYLE: usize = 0;
@@ -34,7 +34,7 @@ const STYLE: usize = 0;
 #[derive(Args, Debug, Clone)]
 pub struct RealVoiceArgs {
     /// The committed prompt list, phone timings and alignment checks.
-    #[arg(long, default_value = "assets/real-voice/en_US_f_Allison")]
+    #[arg(long, default_value = "tests/real-voice/en_US_f_Allison")]
     pub alignments: PathBuf,
     /// Where Debian's asterisk-core-sounds-en-g722 and asterisk-core-sounds-en-wav install the
     /// speaker's recordings.
@@ -254,7 +254,7 @@ pub fn run(a: &RealVoiceArgs) -> Result<()> {
             generator: Some(serde_json::json!({
                 "tool": "cargo xtask real-voice",
                 "recording": match rate { Rate::G722 => "16 kHz G.722 (asterisk-core-sounds-en-g722)", Rate::Pcm8k => "8 kHz PCM (asterisk-core-sounds-en-wav), resampled to 16 kHz" },
-                "timings": "assets/real-voice/en_US_f_Allison (pocketsphinx forced alignment)",
+                "timings": "tests/real-voice/en_US_f_Allison (pocketsphinx forced alignment)",
                 "test_only": "never train on this speaker, never choose between runs by it",
                 "left_out": left_out,
             })),
@@ -279,7 +279,7 @@ mod tests {
     use super::*;
 
     fn committed() -> PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/real-voice/en_US_f_Allison")
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/real-voice/en_US_f_Allison")
     }
 
     /// Every prompt of the list has its alignment check, and every aligned one a timeline that
